@@ -1,0 +1,120 @@
+"""Batched preconditioned conjugate gradient on column blocks.
+
+Batch convention: the system of column j is ``A_j x_j = b_j`` with ``A_j`` symmetric
+positive definite, given as a function ``matvec(X, cols)`` applying every ``A_j`` of the
+columns ``cols`` to the matching columns of ``X (n, len(cols))``. Columns never interact:
+each has its own step lengths, its own stopping test, and leaves the iteration when it
+converges (the remaining columns are compacted, so a converged column costs nothing).
+
+Stopping rule, per column: ``norm(b - A x) <= tol * norm(b)`` (an all-zero ``b`` gives
+``x = 0`` at once). A column still above it after ``max_iter`` iterations is returned
+with ``converged = False``; the caller decides whether that is an error.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+
+
+@dataclass(frozen=True)
+class CGResult:
+    """Outcome of :func:`solve`.
+
+    Attributes:
+        x: (n, B) solution.
+        iterations: (B,) int64 iterations used per column.
+        converged: (B,) bool, relative residual reached ``tol``.
+        relres: (B,) final ``norm(b - A x) / norm(b)`` (recurrence residual).
+    """
+
+    x: torch.Tensor
+    iterations: torch.Tensor
+    converged: torch.Tensor
+    relres: torch.Tensor
+
+
+def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch.Tensor,
+          x0: torch.Tensor | None = None, *, precond: torch.Tensor | None = None,
+          tol: float = 1e-6, max_iter: int = 5000,
+          active: torch.Tensor | None = None) -> CGResult:
+    """Solve ``A_j x_j = b_j`` for every active column j.
+
+    Args:
+        matvec: ``matvec(X, cols) -> A X`` for X of shape (n, k), cols (k,) int64 column ids.
+        b: (n, B) right-hand sides.
+        x0: (n, B) initial guess (not modified); zeros if None.
+        precond: (n, B) inverse of a diagonal preconditioner (Jacobi: 1/diag A), or a
+            function ``precond(R, cols) -> M^-1 R`` for R (n, k), or None.
+        tol: relative residual tolerance.
+        max_iter: iteration cap per column.
+        active: (B,) bool, columns to solve; inactive ones return x0 with 0 iterations.
+
+    Shape: all of x, iterations, converged, relres follow b's column count B.
+    """
+    n, B = b.shape
+    if not torch.isfinite(b).all():
+        raise FloatingPointError("cg.solve: the right-hand side has a non-finite entry")
+    x = torch.zeros_like(b) if x0 is None else x0.clone()
+    iters = torch.zeros(B, dtype=torch.int64, device=b.device)
+    relres = torch.zeros(B, dtype=b.dtype, device=b.device)
+    converged = torch.ones(B, dtype=torch.bool, device=b.device)
+    cols = torch.arange(B, device=b.device)
+    if active is not None:
+        cols = cols[active]
+    if cols.numel() == 0:
+        return CGResult(x, iters, converged, relres)
+
+    bb = b[:, cols]
+    xx = x[:, cols]
+    bnorm = torch.linalg.vector_norm(bb, dim=0)
+    zero = bnorm == 0
+    if zero.any():
+        x[:, cols[zero]] = 0.0
+        keep = ~zero
+        cols, bb, xx, bnorm = cols[keep], bb[:, keep], xx[:, keep], bnorm[keep]
+    if callable(precond):
+        apply = precond
+    elif precond is None:
+        apply = lambda R, c: R
+    else:
+        apply = lambda R, c: precond[:, c] * R
+    r = bb - matvec(xx, cols)
+    z = apply(r, cols)
+    p = z.clone()
+    rz = (r * z).sum(0)
+    rnorm = torch.linalg.vector_norm(r, dim=0)
+    k = 0
+    while True:
+        done = rnorm <= tol * bnorm
+        if k >= max_iter:
+            done = torch.ones_like(done)
+        if done.any():
+            # write finished columns back and compact the rest
+            c = cols[done]
+            x[:, c] = xx[:, done]
+            iters[c] = k
+            relres[c] = rnorm[done] / bnorm[done]
+            converged[c] = rnorm[done] <= tol * bnorm[done]
+            keep = ~done
+            if not keep.any():
+                break
+            cols, xx, r, p, rz, bnorm = cols[keep], xx[:, keep], r[:, keep], p[:, keep], rz[keep], bnorm[keep]
+        Ap = matvec(p, cols)
+        pAp = (p * Ap).sum(0)
+        if not torch.isfinite(pAp).all():
+            raise FloatingPointError("cg.solve: the operator produced a non-finite value")
+        # pAp <= 0 only when p has shrunk to rounding noise (a stalled low-precision
+        # column): freeze it; it leaves unconverged at max_iter or when its residual drops
+        alpha = torch.where(pAp > 0, rz / pAp.clamp_min(torch.finfo(pAp.dtype).tiny), 0.0)
+        xx = xx + alpha * p
+        r = r - alpha * Ap
+        z = apply(r, cols)
+        rz_new = (r * z).sum(0)
+        beta = torch.where(rz != 0, rz_new / rz, 0.0)
+        p = z + beta * p
+        rz = rz_new
+        rnorm = torch.linalg.vector_norm(r, dim=0)
+        k += 1
+    return CGResult(x, iters, converged, relres)

@@ -1,0 +1,32 @@
+"""Energy densities of SPEC §3: e1 per triangle (eq. `tilde e1`), e2 per site (eq. `tilde e2`)."""
+from __future__ import annotations
+
+import torch
+
+from .operator import K2, KAPPA, StrainOperator
+
+
+def e1(modes: torch.Tensor, C: torch.Tensor, mu: torch.Tensor) -> torch.Tensor:
+    """Elastic energy density per triangle from the strain modes.
+
+    Args:
+        modes: (3, M, B) strain modes (a, b, c) = (eps_xx + eps_yy, eps_xx - eps_yy, 2 eps_xy).
+        C: (B,) shrinking rate.
+        mu: (B,) shear modulus (mu-hat).
+    Returns:
+        (B, M) e1 = kappa/2 (a + C)^2 + mu/2 (b^2 + c^2), in units of kappa.
+    """
+    a, b, c = modes
+    return (0.5 * KAPPA * (a + C) ** 2 + 0.5 * mu * (b * b + c * c)).T
+
+
+def e2(u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Bottom-spring energy density per site, k2/2 |u - w|^2. u, w: (B, N, 2) -> (B, N)."""
+    return 0.5 * K2 * ((u - w) ** 2).sum(-1)
+
+
+def total(op: StrainOperator, e1_tri: torch.Tensor, alive: torch.Tensor,
+          u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Total energy E = sum' T_m e1_m + sum V_n e2_n (eq. `2d discrete elastic energy`). -> (B,)."""
+    elastic = (e1_tri * alive * op.tri_area).sum(-1)
+    return elastic + (e2(u, w) * op.site_area).sum(-1)

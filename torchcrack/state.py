@@ -1,0 +1,109 @@
+"""Per-layer parameters and the run state of a batch of layers.
+
+Both are frozen dataclasses of tensors whose leading dimension is the batch B, so a
+state can be saved (``torch.save(dataclasses.asdict(state))``) and a run resumed from it.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass(frozen=True)
+class Layers:
+    """Physical parameters of each layer (SPEC §1), shape (B,) each.
+
+    Attributes:
+        mu: shear / bulk modulus ratio mu-hat, > 0.
+        tau: Kelvin relaxation time tau-hat, >= 0 (0: quasi-static).
+        Cs: bottom friction threshold Cs-hat, > 0 (inf: sticky bottom, no slip).
+    """
+
+    mu: torch.Tensor
+    tau: torch.Tensor
+    Cs: torch.Tensor
+
+    @staticmethod
+    def of(mu, tau, Cs, dtype: torch.dtype = torch.float64) -> "Layers":
+        """Broadcast scalars or sequences to (B,) tensors and check their ranges."""
+        mu, tau, Cs = (torch.atleast_1d(torch.as_tensor(v, dtype=dtype)) for v in (mu, tau, Cs))
+        mu, tau, Cs = torch.broadcast_tensors(mu, tau, Cs)
+        if not (torch.isfinite(mu).all() and (mu > 0).all()):
+            raise ValueError(f"model.mu must be finite and > 0, got {mu.tolist()}")
+        if not (torch.isfinite(tau).all() and (tau >= 0).all()):
+            raise ValueError(f"model.tau must be finite and >= 0, got {tau.tolist()}")
+        if torch.isnan(Cs).any() or not (Cs > 0).all():
+            raise ValueError(f"model.Cs must be > 0 (inf allowed), got {Cs.tolist()}")
+        return Layers(mu.contiguous(), tau.contiguous(), Cs.contiguous())
+
+    @property
+    def batch(self) -> int:
+        return int(self.mu.shape[0])
+
+
+@dataclass(frozen=True)
+class State:
+    """Dynamic state of B layers on a lattice of N sites and M triangles.
+
+    Attributes:
+        C: (B,) shrinking rate reached (== time, SPEC §1).
+        u, w: (B, N, 2) true displacement and true slip.
+        U, W: (B, N, 2) instantaneous equilibrium displacement and slip.
+        dUdC: (B, N, 2) slope of U over the last accepted step (initial-guess extrapolation).
+        alive: (B, M) bool, unbroken triangles.
+        dt: (B,) next trial step.
+        cascade: (B,) bool, a quasi-static (tau = 0) layer re-solving at fixed C after a removal.
+        next_target: (B,) int64 index of the next C target (snapshots, then C_end).
+        steps: (B,) int64 accepted steps.
+        rejected: (B,) int64 trials rejected since the last accepted step.
+        first_break: (B,) C of the first removal (nan: none yet).
+        failed: (B,) bool, the layer stopped on an error (CG did not converge).
+    """
+
+    C: torch.Tensor
+    u: torch.Tensor
+    w: torch.Tensor
+    U: torch.Tensor
+    W: torch.Tensor
+    dUdC: torch.Tensor
+    alive: torch.Tensor
+    dt: torch.Tensor
+    cascade: torch.Tensor
+    next_target: torch.Tensor
+    steps: torch.Tensor
+    rejected: torch.Tensor
+    first_break: torch.Tensor
+    failed: torch.Tensor
+
+    @staticmethod
+    def initial(batch: int, n_sites: int, n_triangles: int, dt: float,
+                dtype: torch.dtype = torch.float64) -> "State":
+        """Undeformed layers at C = 0, nothing broken or slipped."""
+        z = torch.zeros(batch, n_sites, 2, dtype=dtype)
+        i0 = torch.zeros(batch, dtype=torch.int64)
+        return State(C=torch.zeros(batch, dtype=dtype), u=z, w=z.clone(), U=z.clone(), W=z.clone(),
+                     dUdC=z.clone(), alive=torch.ones(batch, n_triangles, dtype=torch.bool),
+                     dt=torch.full((batch,), dt, dtype=dtype),
+                     cascade=torch.zeros(batch, dtype=torch.bool), next_target=i0,
+                     steps=i0.clone(), rejected=i0.clone(),
+                     first_break=torch.full((batch,), float("nan"), dtype=dtype),
+                     failed=torch.zeros(batch, dtype=torch.bool))
+
+    def set(self, **changes) -> "State":
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def n_broken(self) -> torch.Tensor:
+        """(B,) int64 broken triangles."""
+        return (~self.alive).sum(-1)
+
+    def select(self, keep: torch.Tensor, new: "State") -> "State":
+        """Per layer: fields of ``new`` where keep (B,) is True, else of self."""
+        out = {}
+        for f in dataclasses.fields(self):
+            a, b = getattr(self, f.name), getattr(new, f.name)
+            k = keep.reshape(-1, *([1] * (a.dim() - 1)))
+            out[f.name] = torch.where(k, b, a)
+        return State(**out)

@@ -1,0 +1,92 @@
+"""Fast products with the per-layer stiffness K_b = K0(mu_b) - (broken part).
+
+A sweep has a few distinct mu and, per layer, a small set of broken triangles (under
+10% of them at C = 10 in the Fig. 7 scene). So K_b is applied as the assembled
+*unbroken* stiffness of its mu, one torch CSR matrix shared by every layer with that mu
+(its product with a (2N, k) block amortizes over the k columns), minus the
+contribution of that layer's broken triangles, gathered triangle by triangle:
+    K_b X_b = K0(mu_b) X_b - sum_{m broken in b} G_m^T diag(w_mb) G_m X_b,
+with G_m the (3, 6) strain rows of triangle m (StrainOperator.tri_coef). The cost of the
+correction grows with the number of broken triangles, not with the lattice.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+from .operator import KAPPA, StrainOperator
+
+
+def scipy_csr(t: torch.Tensor) -> sp.csr_matrix:
+    """torch sparse CSR (2D) -> scipy CSR, float64."""
+    return sp.csr_matrix((t.values().double().numpy(), t.col_indices().numpy(), t.crow_indices().numpy()),
+                         shape=tuple(t.shape))
+
+
+def assemble(op: StrainOperator, mu: float, alive: np.ndarray | None = None) -> sp.csr_matrix:
+    """K of one layer (2N, 2N) as scipy CSR: shear modulus mu, broken triangles ~alive."""
+    S = scipy_csr(op.S)
+    T = op.tri_area.double().numpy()
+    if alive is not None:
+        T = T * alive
+    w = np.concatenate([KAPPA * T, mu * T, mu * T])
+    K = (S.T @ sp.diags(w) @ S + sp.diags(op.spring[:, 0].double().numpy())).tocsr()
+    K.sort_indices()
+    return K
+
+
+def _torch_csr(K: sp.csr_matrix, dtype: torch.dtype) -> torch.Tensor:
+    return torch.sparse_csr_tensor(torch.from_numpy(K.indptr.astype(np.int64)),
+                                   torch.from_numpy(K.indices.astype(np.int64)),
+                                   torch.from_numpy(K.data).to(dtype), K.shape)
+
+
+class Stiffness:
+    """K_b for a batch of layers that share one lattice.
+
+    Args:
+        op: the lattice's strain operator.
+        mu: (B,) shear modulus per layer.
+    """
+
+    def __init__(self, op: StrainOperator, mu: torch.Tensor):
+        self.op = op
+        self.mu = mu
+        values, self.group = torch.unique(mu, return_inverse=True)
+        self.mu_values = values.tolist()
+        self.K0 = [_torch_csr(assemble(op, m), op.tri_area.dtype) for m in self.mu_values]
+
+    def bind(self, alive: torch.Tensor):
+        """Return ``matvec(X, cols)`` applying K_b of the layers ``cols`` for this alive mask (B, M)."""
+        op = self.op
+        lay, tri = torch.nonzero(~alive, as_tuple=True)        # sorted by (layer, triangle)
+        coef, dofs = op.tri_coef[tri], op.tri_dofs[tri]          # (P, 3, 6), (P, 6)
+        T = op.tri_area[tri]
+        wt = torch.stack([KAPPA * T, self.mu[lay] * T, self.mu[lay] * T], dim=-1)   # (P, 3)
+        cache: dict = {}
+
+        def matvec(X: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
+            if cache.get("cols") is not cols:
+                pos = torch.full((alive.shape[0],), -1, dtype=torch.int64)
+                pos[cols] = torch.arange(len(cols))
+                keep = pos[lay] >= 0
+                groups = [(torch.nonzero(self.group[cols] == g).flatten(), K)
+                          for g, K in enumerate(self.K0)]
+                cache.update(cols=cols, col=pos[lay][keep], coef=coef[keep], dofs=dofs[keep],
+                             wt=wt[keep], groups=[(i, K) for i, K in groups if i.numel()])
+            c = cache
+            if len(c["groups"]) == 1 and len(c["groups"][0][0]) == X.shape[1]:
+                Y = c["groups"][0][1] @ X
+            else:
+                Y = torch.empty_like(X)
+                for i, K in c["groups"]:
+                    Y[:, i] = K @ X[:, i]
+            if c["col"].numel():
+                col = c["col"][:, None].expand_as(c["dofs"])
+                modes = torch.einsum("pjk,pk->pj", c["coef"], X[c["dofs"], col])
+                back = torch.einsum("pjk,pj->pk", c["coef"], modes * c["wt"])
+                Y.index_put_((c["dofs"], col), -back, accumulate=True)
+            return Y
+
+        return matvec
