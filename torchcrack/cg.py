@@ -18,6 +18,29 @@ from typing import Callable
 import torch
 
 
+_BLOCK = 1024
+
+
+def coldot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Per-column dot products of (n, k) blocks -> (k,), summed in an order fixed by n alone.
+
+    torch's reductions along dim 0 change their summation order with the number of
+    columns; summing zero-padded rows of fixed length keeps every column's rounding the
+    same whatever its batch mates, so a layer's CG is bit-for-bit the same in any batch.
+    """
+    n, k = a.shape
+    p = (a * b).T
+    pad = (-n) % _BLOCK
+    if pad:
+        p = torch.nn.functional.pad(p, (0, pad))
+    return p.contiguous().reshape(k, -1, _BLOCK).sum(-1).sum(-1)
+
+
+def colnorm(a: torch.Tensor) -> torch.Tensor:
+    """Per-column 2-norms of an (n, k) block, batch-invariant like :func:`coldot`."""
+    return coldot(a, a).sqrt()
+
+
 @dataclass(frozen=True)
 class CGResult:
     """Outcome of :func:`solve`.
@@ -68,7 +91,7 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
 
     bb = b[:, cols]
     xx = x[:, cols]
-    bnorm = torch.linalg.vector_norm(bb, dim=0)
+    bnorm = colnorm(bb)
     zero = bnorm == 0
     if zero.any():
         x[:, cols[zero]] = 0.0
@@ -83,8 +106,8 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
     r = bb - matvec(xx, cols)
     z = apply(r, cols)
     p = z.clone()
-    rz = (r * z).sum(0)
-    rnorm = torch.linalg.vector_norm(r, dim=0)
+    rz = coldot(r, z)
+    rnorm = colnorm(r)
     k = 0
     while True:
         done = rnorm <= tol * bnorm
@@ -102,7 +125,7 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
                 break
             cols, xx, r, p, rz, bnorm = cols[keep], xx[:, keep], r[:, keep], p[:, keep], rz[keep], bnorm[keep]
         Ap = matvec(p, cols)
-        pAp = (p * Ap).sum(0)
+        pAp = coldot(p, Ap)
         if not torch.isfinite(pAp).all():
             raise FloatingPointError("cg.solve: the operator produced a non-finite value")
         # pAp <= 0 only when p has shrunk to rounding noise (a stalled low-precision
@@ -111,10 +134,10 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
         xx = xx + alpha * p
         r = r - alpha * Ap
         z = apply(r, cols)
-        rz_new = (r * z).sum(0)
+        rz_new = coldot(r, z)
         beta = torch.where(rz != 0, rz_new / rz, 0.0)
         p = z + beta * p
         rz = rz_new
-        rnorm = torch.linalg.vector_norm(r, dim=0)
+        rnorm = colnorm(r)
         k += 1
     return CGResult(x, iters, converged, relres)

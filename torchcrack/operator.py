@@ -14,12 +14,20 @@ triangle m, shape (3M, 2N). The elastic energy of a layer is then
 so per-layer mu and broken triangles are per-layer weights ``w (3M, B)`` on one shared
 S, never a per-layer copy of the lattice. S is assembled once as a COO tensor; products
 run on its CSR form (torch's COO product on CPU is about 70x slower, MEASUREMENTS.md).
+
+Products: :func:`spmm`. On CPU it runs scipy's CSR kernel on the very same buffers (no
+copy): that kernel accumulates every column in the same order whatever the number of
+columns, so a layer's result is bit-for-bit the same alone or in a batch (torch's CPU
+CSR kernel is not: its sums differ by rounding with the column count, and CG amplifies
+that to ~1e-10). On other devices it is torch's own CSR product.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 import torch
 
 from .lattice import Lattice
@@ -64,7 +72,7 @@ class StrainOperator:
 
     def strain(self, X: torch.Tensor) -> torch.Tensor:
         """Modes (a, b, c) of every triangle. X: (2N, B) -> (3, M, B)."""
-        return (self.S @ X).reshape(3, self.n_triangles, -1)
+        return spmm(self.S, X).reshape(3, self.n_triangles, -1)
 
     def weights(self, mu: torch.Tensor, alive: torch.Tensor) -> torch.Tensor:
         """Per-layer mode weights T alive [kappa, mu, mu]. mu: (B,), alive: (M, B) bool -> (3M, B)."""
@@ -73,18 +81,18 @@ class StrainOperator:
 
     def matvec(self, X: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         """K X for every column. X: (2N, B), w: (3M, B) -> (2N, B)."""
-        return self.St @ (w * (self.S @ X)) + self.spring * X
+        return spmm(self.St, w * spmm(self.S, X)) + self.spring * X
 
     def diagonal(self, w: torch.Tensor) -> torch.Tensor:
         """diag K per column, (2N, B), for the Jacobi preconditioner."""
-        return self.S2t @ w + self.spring
+        return spmm(self.S2t, w) + self.spring
 
     def rhs(self, C: torch.Tensor, W: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         """f = -S_a^T (kappa C T alive) + k2 V W. C: (B,), W: (2N, B), w: (3M, B) -> (2N, B)."""
         M = self.n_triangles
         load = torch.zeros_like(w)
         load[:M] = w[:M] * C[None, :]               # w[:M] = kappa T alive
-        return self.spring * W - self.St @ load
+        return self.spring * W - spmm(self.St, load)
 
     def dense(self, mu: float, alive: np.ndarray | None = None) -> torch.Tensor:
         """Dense K of one layer (2N, 2N), for tests and small problems."""
@@ -93,6 +101,22 @@ class StrainOperator:
         w = self.weights(torch.tensor([mu], dtype=self.tri_area.dtype), alive_t)[:, 0]
         Sd = self.coo.to_dense()
         return Sd.T @ (w[:, None] * Sd) + torch.diag(self.spring[:, 0])
+
+
+_scipy_views: dict[int, tuple[torch.Tensor, sp.csr_matrix]] = {}
+
+
+def spmm(A: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
+    """A @ X for a torch sparse CSR A (r, c) and a dense X (c, k), column-order independent on CPU."""
+    if X.device.type != "cpu":
+        return A @ X
+    key = id(A)
+    hit = _scipy_views.get(key)
+    if hit is None or hit[0] is not A:
+        view = sp.csr_matrix((A.values().numpy(), A.col_indices().numpy(), A.crow_indices().numpy()),
+                             shape=tuple(A.shape))
+        _scipy_views[key] = hit = (A, view)
+    return torch.from_numpy(hit[1] @ X.contiguous().numpy())
 
 
 def shape_gradients(points: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -123,15 +147,27 @@ def build(lattice: Lattice, dtype: torch.dtype = torch.float64,
     cols = np.concatenate([dof_x, dof_y, dof_x, dof_y, dof_x, dof_y])
     vals = np.concatenate([bx, by, bx, -by, by, bx])
     idx = torch.as_tensor(np.stack([rows, cols]), dtype=torch.int64)
+    with warnings.catch_warnings():   # torch's notes that sparse CSR is beta / unchecked
+        warnings.simplefilter("ignore", UserWarning)
+        return _assemble(idx, vals, M, N, dofs_coef(tri, bx, by), lattice, dtype, device)
+
+
+def dofs_coef(tri: np.ndarray, bx: np.ndarray, by: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per triangle its 6 unknowns and the (3, 6) strain rows on them."""
+    M = len(tri)
+    dofs = np.stack([2 * tri, 2 * tri + 1], axis=-1).reshape(M, 6)
+    bx, by = bx.reshape(M, 3), by.reshape(M, 3)
+    inter = lambda cx, cy: np.stack([cx, cy], axis=-1).reshape(M, 6)   # per vertex (x, y)
+    return dofs, np.stack([inter(bx, by), inter(bx, -by), inter(by, bx)], axis=1)
+
+
+def _assemble(idx, vals, M, N, dofs_coef, lattice, dtype, device) -> StrainOperator:
+    dofs, coef = dofs_coef
     coo = torch.sparse_coo_tensor(idx, torch.as_tensor(vals, dtype=dtype), (3 * M, 2 * N),
                                   device=device).coalesce()
     coo_t = coo.t().coalesce()
     sq_t = torch.sparse_coo_tensor(coo_t.indices(), coo_t.values() ** 2, coo_t.shape).coalesce()
     site_area = torch.as_tensor(lattice.site_area, dtype=dtype, device=device)
-    dofs = np.stack([2 * tri, 2 * tri + 1], axis=-1).reshape(M, 6)
-    bx, by = bx.reshape(M, 3), by.reshape(M, 3)
-    inter = lambda cx, cy: np.stack([cx, cy], axis=-1).reshape(M, 6)   # per vertex (x, y)
-    coef = np.stack([inter(bx, by), inter(bx, -by), inter(by, bx)], axis=1)
     return StrainOperator(
         tri_dofs=torch.as_tensor(dofs, dtype=torch.int64, device=device),
         tri_coef=torch.as_tensor(coef, dtype=dtype, device=device),

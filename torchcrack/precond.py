@@ -6,7 +6,7 @@
   that mu), refreshed per layer when its CG needs many iterations. K changes only where
   triangles break (a rank-3 change each), so a slightly stale factor stays a strong
   preconditioner: CG needs a handful of iterations per solve instead of hundreds.
-Both are applied to all columns of a block at once.
+Jacobi is applied to all columns of a block at once, the factors column by column.
 """
 from __future__ import annotations
 
@@ -55,11 +55,10 @@ class FactorPreconditioner:
 
     def __call__(self, R: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
         """R: (2N, k) residuals of columns ``cols`` -> (2N, k)."""
-        Z = torch.empty_like(R)
-        owner = self.owner[cols]
-        Rn = R.double().numpy()
-        for f in torch.unique(owner).tolist():
-            sel = torch.nonzero(owner == f).flatten()
-            s = sel.numpy()
-            Z[:, sel] = torch.from_numpy(self.factors[f].solve(np.ascontiguousarray(Rn[:, s]))).to(self.dtype)
-        return Z
+        # one column at a time: SuperLU's multi-column solve goes through blocked BLAS,
+        # whose rounding depends on the column count (a layer must not see its batch mates)
+        Rn = np.asfortranarray(R.double().numpy())
+        Z = np.empty_like(Rn)
+        for j, f in enumerate(self.owner[cols].tolist()):
+            Z[:, j] = self.factors[f].solve(Rn[:, j])
+        return torch.from_numpy(Z).to(self.dtype)

@@ -15,7 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
-from .operator import KAPPA, StrainOperator
+from .operator import KAPPA, StrainOperator, spmm
 
 
 def scipy_csr(t: torch.Tensor) -> sp.csr_matrix:
@@ -77,15 +77,16 @@ class Stiffness:
                              wt=wt[keep], groups=[(i, K) for i, K in groups if i.numel()])
             c = cache
             if len(c["groups"]) == 1 and len(c["groups"][0][0]) == X.shape[1]:
-                Y = c["groups"][0][1] @ X
+                Y = spmm(c["groups"][0][1], X)
             else:
                 Y = torch.empty_like(X)
                 for i, K in c["groups"]:
-                    Y[:, i] = K @ X[:, i]
+                    Y[:, i] = spmm(K, X[:, i])
             if c["col"].numel():
                 col = c["col"][:, None].expand_as(c["dofs"])
-                modes = torch.einsum("pjk,pk->pj", c["coef"], X[c["dofs"], col])
-                back = torch.einsum("pjk,pj->pk", c["coef"], modes * c["wt"])
+                # elementwise products and short sums: per pair, independent of the others
+                modes = (c["coef"] * X[c["dofs"], col][:, None, :]).sum(-1)          # (P, 3)
+                back = (c["coef"] * (modes * c["wt"])[:, :, None]).sum(1)           # (P, 6)
                 Y.index_put_((c["dofs"], col), -back, accumulate=True)
             return Y
 

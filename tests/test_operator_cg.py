@@ -1,0 +1,151 @@
+import numpy as np
+import pytest
+import scipy.sparse.linalg as spla
+import torch
+
+from torchcrack import cg, operator, precond, stiffness
+from torchcrack.energy import e1
+
+f64 = torch.float64
+
+
+def dense_K(lat, mu, alive):
+    """Independent dense assembly of K from the paper's strain formulas (after eq. `tilde e2`)."""
+    N = lat.n_sites
+    K = np.zeros((2 * N, 2 * N))
+    for m, tri in enumerate(lat.triangles):
+        if not alive[m]:
+            continue
+        x, y = lat.points[tri, 0], lat.points[tri, 1]
+        T2 = (x[1] - x[0]) * (y[2] - y[0]) - (x[2] - x[0]) * (y[1] - y[0])
+        # U_xx = sum_k (y_i - y_j) U_x^k / T2 over cyclic (i, j, k) ...
+        G = np.zeros((3, 6))           # rows: exx, eyy, 2exy
+        for k in range(3):
+            i, j = (k + 1) % 3, (k + 2) % 3
+            G[0, 2 * k] = (y[i] - y[j]) / T2
+            G[1, 2 * k + 1] = (x[j] - x[i]) / T2
+            G[2, 2 * k] = (x[j] - x[i]) / T2
+            G[2, 2 * k + 1] = (y[i] - y[j]) / T2
+        # e1 quadratic form: kappa/2 (exx+eyy)^2 + mu [(exx-eyy)^2/2 + (2exy)^2/2]
+        Q = 0.5 * np.array([[1 + mu, 1 - mu, 0], [1 - mu, 1 + mu, 0], [0, 0, mu]]) * 2
+        Ke = lat.tri_area[m] * G.T @ Q @ G
+        dofs = np.ravel([[2 * v, 2 * v + 1] for v in tri])
+        K[np.ix_(dofs, dofs)] += Ke
+    K += np.diag(np.repeat(lat.site_area, 2))
+    return K
+
+
+@pytest.mark.parametrize("mu", [1.0, 0.02])
+def test_sparse_stiffness_equals_dense_assembly_and_is_spd(small_lattice, mu):
+    op = operator.build(small_lattice)
+    alive = np.random.default_rng(0).random(small_lattice.n_triangles) > 0.1
+    Kd = dense_K(small_lattice, mu, alive)
+    Ko = op.dense(mu, alive).numpy()
+    assert np.allclose(Ko, Kd, rtol=1e-12, atol=1e-12 * np.abs(Kd).max())
+    Ks = stiffness.assemble(op, mu, alive).toarray()
+    assert np.allclose(Ks, Kd, rtol=1e-12, atol=1e-12 * np.abs(Kd).max())
+    assert np.array_equal(Kd, Kd.T) or np.allclose(Kd, Kd.T, atol=1e-14)
+    assert np.linalg.eigvalsh(Kd).min() > 0
+
+
+def test_batched_matvec_matches_each_layer(small_lattice):
+    op = operator.build(small_lattice)
+    B = 4
+    mu = torch.tensor([1.0, 0.1, 1.0, 3.0], dtype=f64)
+    alive = torch.rand(B, op.n_triangles, generator=torch.Generator().manual_seed(1)) > 0.2
+    X = torch.randn(op.n_unknowns, B, dtype=f64, generator=torch.Generator().manual_seed(2))
+    Y = stiffness.Stiffness(op, mu).bind(alive)(X, torch.arange(B))
+    for b in range(B):
+        Kd = op.dense(float(mu[b]), alive[b].numpy())
+        assert torch.allclose(Y[:, b], Kd @ X[:, b], rtol=1e-12, atol=1e-11)
+
+
+def test_rigid_translation_costs_only_spring_energy(small_lattice):
+    op = operator.build(small_lattice)
+    X = torch.tensor([0.3, -0.7], dtype=f64).repeat(op.n_unknowns // 2)[:, None]
+    modes = op.strain(X)
+    assert modes.abs().max() < 1e-12
+    Kd = op.dense(1.0)
+    quad = float(X[:, 0] @ Kd @ X[:, 0])
+    assert quad == pytest.approx(float(op.site_area.sum()) * (0.3 ** 2 + 0.7 ** 2), rel=1e-12)
+
+
+def _system(lat, B=3, seed=0):
+    op = operator.build(lat)
+    g = torch.Generator().manual_seed(seed)
+    mu = torch.tensor([1.0, 0.05, 2.0][:B], dtype=f64)
+    alive = torch.rand(B, op.n_triangles, generator=g) > 0.15
+    C = torch.tensor([0.5, 1.0, 2.0][:B], dtype=f64)
+    W = torch.randn(op.n_unknowns, B, dtype=f64, generator=g) * 0.1
+    wts = op.weights(mu, alive.T)
+    return op, mu, alive, wts, op.rhs(C, W, wts)
+
+
+@pytest.mark.parametrize("pc", ["jacobi", "factor", "none"])
+def test_cg_equals_scipy_direct_solve(small_lattice, pc):
+    op, mu, alive, wts, b = _system(small_lattice)
+    matvec = stiffness.Stiffness(op, mu).bind(alive)
+    P = {"jacobi": 1.0 / op.diagonal(wts), "factor": precond.FactorPreconditioner(op, mu), "none": None}[pc]
+    x0 = torch.randn_like(b)
+    x0_copy = x0.clone()
+    res = cg.solve(matvec, b, x0, precond=P, tol=1e-10, max_iter=5000)
+    assert torch.equal(x0, x0_copy)                      # initial guess not mutated
+    assert res.converged.all()
+    for j in range(b.shape[1]):
+        K = stiffness.assemble(op, float(mu[j]), alive[j].numpy()).tocsc()
+        x = spla.spsolve(K, b[:, j].numpy())
+        assert np.linalg.norm(res.x[:, j].numpy() - x) <= 1e-8 * np.linalg.norm(x)
+        r = b[:, j].numpy() - K @ res.x[:, j].numpy()
+        assert np.linalg.norm(r) <= 1e-10 * np.linalg.norm(b[:, j].numpy()) * 1.01
+
+
+def test_batched_cg_equals_column_by_column(small_lattice):
+    op, mu, alive, wts, b = _system(small_lattice)
+    stiff = stiffness.Stiffness(op, mu)
+    P = 1.0 / op.diagonal(wts)
+    full = cg.solve(stiff.bind(alive), b, precond=P, tol=1e-8)
+    for j in range(3):
+        one = cg.solve(stiffness.Stiffness(op, mu[j:j + 1]).bind(alive[j:j + 1]), b[:, j:j + 1],
+                       precond=P[:, j:j + 1], tol=1e-8)
+        assert int(one.iterations[0]) == int(full.iterations[j])
+        assert torch.equal(one.x[:, 0], full.x[:, j])   # bit for bit
+
+
+def test_cg_max_iter_reported_not_hidden(small_lattice):
+    op, mu, alive, wts, b = _system(small_lattice)
+    res = cg.solve(stiffness.Stiffness(op, mu).bind(alive), b, tol=1e-12, max_iter=3)
+    assert (res.iterations == 3).all()
+    assert not res.converged.any()
+    assert (res.relres > 1e-12).all()
+
+
+def test_cg_inactive_columns_and_zero_rhs(small_lattice):
+    op, mu, alive, wts, b = _system(small_lattice)
+    b[:, 1] = 0
+    x0 = torch.ones_like(b)
+    res = cg.solve(stiffness.Stiffness(op, mu).bind(alive), b, x0, tol=1e-8,
+                   active=torch.tensor([True, True, False]))
+    assert torch.equal(res.x[:, 2], x0[:, 2]) and int(res.iterations[2]) == 0
+    assert torch.equal(res.x[:, 1], torch.zeros_like(b[:, 1]))
+
+
+def test_cg_float32_reaches_float32_tolerance(small_lattice):
+    op32 = operator.build(small_lattice, torch.float32)
+    mu = torch.tensor([1.0], dtype=torch.float32)
+    alive = torch.ones(1, op32.n_triangles, dtype=torch.bool)
+    wts = op32.weights(mu, alive.T)
+    b = op32.rhs(torch.tensor([1.0]), torch.zeros(op32.n_unknowns, 1), wts)
+    res = cg.solve(stiffness.Stiffness(op32, mu).bind(alive), b, precond=1 / op32.diagonal(wts), tol=1e-5)
+    assert res.x.dtype == torch.float32 and bool(res.converged[0])
+
+
+def test_e1_of_uniform_isotropic_shrink(small_lattice):
+    # u = -C x / 2 (a uniform contraction by C) cancels the shrinking: e1 = 0 everywhere
+    op = operator.build(small_lattice)
+    C = 0.8
+    X = torch.as_tensor(-0.5 * C * small_lattice.points, dtype=f64).reshape(-1, 1)
+    val = e1(op.strain(X), torch.tensor([C], dtype=f64), torch.tensor([1.0], dtype=f64))
+    assert val.abs().max() < 1e-12
+    # zero displacement: e1 = kappa C^2 / 2
+    val0 = e1(op.strain(torch.zeros_like(X)), torch.tensor([C], dtype=f64), torch.tensor([1.0], dtype=f64))
+    assert torch.allclose(val0, torch.full_like(val0, C * C / 2))

@@ -1,0 +1,131 @@
+"""The time loop: one removal per step, no healing, batch invariance, cascades, snapshots."""
+import math
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+import torchcrack as tc
+
+SETTINGS = tc.Settings(C_end=1.4, snapshots=(0.5, 1.2, 1.4))
+
+
+@pytest.fixture(scope="module")
+def lat():
+    return tc.make_lattice("random", 14, 8.0, 0.5, 3)
+
+
+@pytest.fixture(scope="module")
+def batch(lat):
+    layers = tc.Layers.of([1.0, 0.3, 1.0, 1.0], [0.01, 0.05, 0.0, 0.01], [0.5, 0.3, 0.5, math.inf])
+    return tc.simulate(lat, layers, SETTINGS)
+
+
+def _member(series, m):
+    sel = series["member"] == m
+    return {k: v[sel] for k, v in series.items()}
+
+
+def test_runs_complete_and_crack(batch):
+    assert batch.status == ["complete"] * 4
+    assert (batch.n_broken > 0).all()
+    assert np.isfinite(batch.first_break_C).all()
+    assert (batch.first_break_C > 0.8).all() and (batch.first_break_C < 1.5).all()
+
+
+def test_at_most_one_removal_per_step_and_no_healing(batch):
+    for m in (0, 1, 3):       # tau > 0: one per accepted step
+        s = _member(batch.series, m)
+        d = np.diff(np.concatenate([[0], s["n_broken"]]))
+        assert d.min() >= 0 and d.max() <= 1
+    s = _member(batch.series, 2)  # tau = 0: one per step too, the cascade is made of dt = 0 steps
+    d = np.diff(np.concatenate([[0], s["n_broken"]]))
+    assert d.min() >= 0 and d.max() <= 1
+    assert (s["dt"][1:][d[1:] > 0] == 0).any()        # removals inside a cascade at fixed C
+    snaps = batch.snapshots
+    for m in range(4):
+        broken = snaps[m]["broken"]
+        assert (broken[1:] >= broken[:-1]).all()        # a broken triangle stays broken
+
+
+def test_energies_finite_nonnegative_and_C_monotone(batch):
+    s = batch.series
+    assert np.isfinite(s["energy"]).all() and (s["energy"] >= 0).all()
+    for m in range(4):
+        c = _member(s, m)["C"]
+        assert (np.diff(c) >= 0).all()
+        assert c[-1] == SETTINGS.C_end
+        assert (np.diff(_member(s, m)["step"]) == 1).all()
+
+
+def test_snapshots_hit_exactly(batch):
+    for m in range(4):
+        assert batch.snapshots[m]["C"].tolist() == [0.5, 1.2, 1.4]
+        assert batch.snapshots[m]["u"].shape == (3, batch.state.u.shape[1], 2)
+
+
+def test_no_slip_without_friction_threshold(batch):
+    assert (_member(batch.series, 3)["n_slip"] == 0).all()
+    assert (batch.state.W[3] == 0).all() and (batch.state.w[3] == 0).all()
+    assert (_member(batch.series, 0)["n_slip"] > 0).any()
+
+
+def test_quasi_static_layer_has_u_equal_U(batch):
+    st = batch.state
+    assert torch.equal(st.u[2], st.U[2]) and torch.equal(st.w[2], st.W[2])
+
+
+def test_batch_invariance(lat, batch):
+    """Each layer alone gives the same results as inside the batch of other mu, tau, Cs."""
+    params = [(1.0, 0.01, 0.5), (0.3, 0.05, 0.3), (1.0, 0.0, 0.5), (1.0, 0.01, math.inf)]
+    for m in (1, 2):
+        alone = tc.simulate(lat, tc.Layers.of(*params[m]), SETTINGS)
+        a, b = _member(alone.series, 0), _member(batch.series, m)
+        assert len(a["C"]) == len(b["C"])
+        for k in ("C", "dt", "energy"):
+            np.testing.assert_allclose(a[k], b[k], rtol=1e-12, atol=0)
+        for k in ("n_broken", "n_slip", "cg_iters", "rejected"):
+            assert np.array_equal(a[k], b[k]), k
+        assert torch.equal(alone.state.alive[0], batch.state.alive[m])
+        torch.testing.assert_close(alone.state.u[0], batch.state.u[m], rtol=1e-12, atol=1e-14)
+
+
+def test_same_inputs_same_outputs(lat, batch):
+    again = tc.simulate(lat, tc.Layers.of([1.0, 0.3, 1.0, 1.0], [0.01, 0.05, 0.0, 0.01],
+                                          [0.5, 0.3, 0.5, math.inf]), SETTINGS)
+    for k in batch.series:
+        assert np.array_equal(again.series[k], batch.series[k])
+
+
+def test_preconditioners_agree(lat):
+    layers = tc.Layers.of(1.0, 0.01, 0.5)
+    a = tc.simulate(lat, layers, tc.Settings(C_end=1.4, preconditioner="factor", cg_tol=1e-9))
+    b = tc.simulate(lat, layers, tc.Settings(C_end=1.4, preconditioner="jacobi", cg_tol=1e-9))
+    assert torch.equal(a.state.alive, b.state.alive)
+    torch.testing.assert_close(a.state.u, b.state.u, rtol=1e-6, atol=1e-8)
+
+
+def test_euler_caps_dt_at_tau_with_a_warning(lat):
+    with pytest.warns(tc.TorchcrackWarning, match="capped"):
+        r = tc.simulate(lat, tc.Layers.of(1.0, 1e-4, 0.5), tc.Settings(C_end=0.05, dt_max=1e-3))
+    assert r.series["dt"].max() <= 1e-4 * (1 + 1e-12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r2 = tc.simulate(lat, tc.Layers.of(1.0, 1e-4, 0.5),
+                         tc.Settings(C_end=0.05, dt_max=1e-3, integrator="exact"))
+    assert r2.series["dt"].max() == pytest.approx(1e-3)
+
+
+def test_cg_failure_is_reported_per_layer(lat):
+    r = tc.simulate(lat, tc.Layers.of([1.0, 1.0], [0.01, 0.01], [0.5, 0.5]),
+                    tc.Settings(C_end=0.2, cg_max_iter=1, preconditioner="jacobi"))
+    assert all(s.startswith("failed: CG did not converge") for s in r.status)
+
+
+def test_inputs_not_mutated(lat):
+    st = tc.State.initial(1, lat.n_sites, lat.n_triangles, 1e-3)
+    copy = {k: v.clone() for k, v in st.__dict__.items()}
+    tc.simulate(lat, tc.Layers.of(1.0, 0.01, 0.5), tc.Settings(C_end=0.1), state=st)
+    for k, v in copy.items():
+        assert torch.equal(getattr(st, k), v)

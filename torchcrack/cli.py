@@ -1,0 +1,113 @@
+"""Command line: a thin layer over the library calls.
+
+  torchcrack run CONFIG [--out DIR] [--set section.key=value ...]   -> torchcrack.rundir.run
+  torchcrack theory1d [--out DIR] [--quick]                           -> torchcrack.oned.report.write_report
+Exit codes: 0 success, 1 a run failed, 2 bad input (config, arguments), 130 interrupted.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from . import __version__
+
+
+class ProgressBar:
+    """C reached of C_end, triangles broken and ETA, on stderr (redrawn on a TTY, else a line every 10 s)."""
+
+    def __init__(self, stream=sys.stderr, width: int = 30):
+        self.stream, self.width = stream, width
+        self.tty = stream.isatty()
+        self.t0 = time.monotonic()
+        self.last = 0.0
+
+    def __call__(self, info: dict) -> None:
+        now = time.monotonic()
+        if now - self.last < (0.25 if self.tty else 10.0):
+            return
+        self.last = now
+        frac = min(max(info["C"] / info["C_end"], 0.0), 1.0)
+        elapsed = now - self.t0
+        eta = elapsed * (1 - frac) / frac if frac > 0 else float("nan")
+        bar = "#" * int(frac * self.width) + "." * (self.width - int(frac * self.width))
+        line = (f"[{bar}] C {info['C']:.3f}/{info['C_end']:g}  broken {info['broken']}  "
+                f"layers {info['done']}/{info['layers']}  elapsed {_fmt(elapsed)}  ETA {_fmt(eta)}")
+        self.stream.write(("\r" + line) if self.tty else line + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+
+
+def _fmt(seconds: float) -> str:
+    if seconds != seconds:
+        return "?"
+    m, s = divmod(int(seconds), 60)
+    h, m = divmod(m, 60)
+    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
+
+
+def _cmd_run(args) -> int:
+    from . import config, rundir
+    try:
+        cfg = config.load(args.config, args.set or [])
+    except config.ConfigError as e:
+        print(f"torchcrack: error: {e}", file=sys.stderr)
+        return 2
+    bar = ProgressBar() if not args.quiet else None
+    try:
+        out = rundir.run(cfg, args.out, progress=bar)
+    except FileExistsError as e:
+        print(f"torchcrack: error: {e}", file=sys.stderr)
+        return 2
+    finally:
+        if bar:
+            bar.close()
+    import json
+    manifest = json.loads((out / "manifest.json").read_text())
+    print(f"{out}: {manifest['status']} in {manifest['wall_seconds']:.1f} s ({manifest['layers']} layers)")
+    if manifest["status"] != "complete":
+        print(f"torchcrack: error: {manifest.get('error')}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_theory1d(args) -> int:
+    from .oned.report import write_report
+    summary = write_report(args.out, quick=args.quick, progress=not args.quiet)
+    print(f"{args.out}: " + ", ".join(f"{k} = {v}" for k, v in summary.items()))
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="torchcrack", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"torchcrack {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="simulate the layers of a config into a run directory")
+    r.add_argument("config", help="TOML config file (see configs/)")
+    r.add_argument("--out", help="run directory (default runs/<name>_<UTC time>)")
+    r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                   help="override a config value (TOML syntax), repeatable")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=_cmd_run)
+    t = sub.add_parser("theory1d", help="1D model: closed forms vs the spring chain, Figs. 3-4")
+    t.add_argument("--out", default="runs/theory1d", help="output directory (default runs/theory1d)")
+    t.add_argument("--quick", action="store_true", help="fewer spacings (for a smoke test)")
+    t.add_argument("--quiet", action="store_true")
+    t.set_defaults(func=_cmd_theory1d)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        print("torchcrack: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

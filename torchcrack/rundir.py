@@ -1,0 +1,186 @@
+"""A whole run from a config into a run directory: the library call behind ``torchcrack run``.
+
+Layout of a run directory (written as the run goes; every file but series.csv atomically):
+  config.toml            resolved config, every default filled in
+  manifest.json          versions, start/end time, wall seconds, layers, status
+                         (``running`` -> ``complete`` | ``failed``, with the error)
+  lattice.npz            points (N,2), triangles (M,3), tri_area (M,), site_area (N,), min_quality
+                         (with a sweep over seeds, one lattice_seed{S}.npz per seed as well)
+  members.csv            member, mu, tau, Cs, seed, status, first_break_C, n_broken_final
+  series.csv             member, step, C, dt, energy, n_broken, n_slip, cg_iters, rejected
+                         (appended in chunks, so an interrupted run keeps its finished steps)
+  snapshots/m{member:03d}.npz   C (S,), broken (S,M), e1 (S,M), slipping (S,N), u (S,N,2), w (S,N,2)
+  images/m{member:03d}_C{C:07.3f}.png   each snapshot drawn as in the paper's Fig. 7
+"""
+from __future__ import annotations
+
+import csv
+import json
+import platform
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from . import __version__, atomic, config as config_mod, render
+from .lattice import Lattice, make_lattice
+from .state import Layers
+from .stepping import SERIES_COLUMNS, simulate
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+class RunRecorder:
+    """Streams one lattice group's outputs into the run directory.
+
+    ``members`` maps the group's local layer index to the global member dict.
+    """
+
+    def __init__(self, out: Path, lattice: Lattice, members: list[dict], images: bool,
+                 series_file, flush_seconds: float = 2.0):
+        self.out, self.lattice, self.members, self.images = out, lattice, members, images
+        self.series_file = series_file
+        self.writer = csv.writer(series_file)
+        self.buffer: list[np.ndarray] = []
+        self.flush_seconds, self.last_flush = flush_seconds, time.monotonic()
+        self.snaps: dict[int, list[dict]] = {}
+
+    def rows(self, table: dict[str, np.ndarray]) -> None:
+        table = dict(table)
+        table["member"] = np.array([self.members[i]["member"] for i in table["member"]])
+        self.buffer.append(table)
+        if time.monotonic() - self.last_flush > self.flush_seconds:
+            self.flush()
+
+    def flush(self) -> None:
+        for t in self.buffer:
+            for r in range(len(t["member"])):
+                self.writer.writerow([int(t["member"][r]), int(t["step"][r]), repr(float(t["C"][r])),
+                                      repr(float(t["dt"][r])), repr(float(t["energy"][r])),
+                                      int(t["n_broken"][r]), int(t["n_slip"][r]),
+                                      int(t["cg_iters"][r]), int(t["rejected"][r])])
+        self.buffer.clear()
+        self.series_file.flush()
+        self.last_flush = time.monotonic()
+
+    def snapshot(self, local: int, data: dict[str, np.ndarray]) -> None:
+        m = self.members[local]
+        lst = self.snaps.setdefault(local, [])
+        lst.append(data)
+        stacked = {k: np.stack([s[k] for s in lst]) for k in data}
+        with atomic.replace(self.out / "snapshots" / f"m{m['member']:03d}.npz", "wb") as f:
+            np.savez_compressed(f, **stacked)
+        if self.images:
+            C = float(data["C"])
+            title = (f"member {m['member']}: C = {C:.3f}   mu = {m['mu']:g}, tau = {m['tau']:g}, "
+                     f"Cs = {m['Cs']:g}, L = {self.lattice.params['L']:.4g}, n = {self.lattice.params['n']}, "
+                     f"broken = {int(data['broken'].sum())}")
+            path = self.out / "images" / f"m{m['member']:03d}_C{C:07.3f}.png"
+            with atomic.replace(path, "wb") as f:
+                render.snapshot_figure(self.lattice.points, self.lattice.triangles, data["broken"],
+                                       data["e1"], data["slipping"], title).savefig(f, format="png")
+
+
+def _lattice_of(cfg: config_mod.Config, seed: int) -> Lattice:
+    la = cfg.lattice
+    return make_lattice(la.kind, la.n, la.L, la.jitter, seed, la.site_area, la.hull_quality)
+
+
+def _save_lattice(path: Path, lat: Lattice) -> None:
+    with atomic.replace(path, "wb") as f:
+        np.savez(f, points=lat.points, triangles=lat.triangles, tri_area=lat.tri_area,
+                 site_area=lat.site_area, min_quality=lat.min_quality)
+
+
+def _write_manifest(out: Path, manifest: dict) -> None:
+    with atomic.replace(out / "manifest.json") as f:
+        json.dump(manifest, f, indent=2)
+
+
+def default_out(cfg: config_mod.Config, root: str | Path = "runs") -> Path:
+    """runs/<name>_<UTC timestamp>: a new directory per run."""
+    return Path(root) / f"{cfg.run.name}_{datetime.now(timezone.utc):%Y%m%d-%H%M%S}"
+
+
+def run(cfg: config_mod.Config, out: str | Path | None = None, *,
+        progress: Callable[[dict], None] | None = None) -> Path:
+    """Run every member of ``cfg`` and write the run directory; return its path.
+
+    Layers are grouped by lattice seed; each group is one batched :func:`simulate`.
+    ``progress`` is called with ``{"C": mean C reached, "C_end", "broken": total
+    broken triangles, "done": finished layers, "layers"}`` as the run goes.
+    Raises FileExistsError if ``out`` exists and is not empty. If the run fails or is
+    interrupted, manifest.json says ``failed`` with the error, and the exception is re-raised.
+    """
+    out = Path(out) if out is not None else default_out(cfg)
+    if out.exists() and any(out.iterdir()):
+        raise FileExistsError(f"run directory {str(out)!r} exists and is not empty; choose another --out")
+    (out / "snapshots").mkdir(parents=True, exist_ok=True)
+    if cfg.run.images:
+        (out / "images").mkdir(exist_ok=True)
+    if cfg.run.threads:
+        torch.set_num_threads(cfg.run.threads)
+    members = cfg.members()
+    manifest = dict(torchcrack=__version__, torch=torch.__version__, numpy=np.__version__,
+                    python=platform.python_version(), platform=platform.platform(),
+                    command=" ".join(sys.argv), start=_now(), end=None, wall_seconds=None,
+                    layers=len(members), torch_threads=torch.get_num_threads(), status="running")
+    with atomic.replace(out / "config.toml") as f:
+        f.write(config_mod.to_toml(cfg))
+    _write_manifest(out, manifest)
+    t0 = time.perf_counter()
+    results: dict[int, dict] = {}
+    try:
+        seeds = list(dict.fromkeys(m["seed"] for m in members))
+        settings = cfg.run.settings()
+        with open(out / "series.csv", "w", newline="") as series_file:
+            csv.writer(series_file).writerow(SERIES_COLUMNS)
+            done_layers = 0
+            for k, seed in enumerate(seeds):
+                lat = _lattice_of(cfg, seed)
+                if k == 0:
+                    _save_lattice(out / "lattice.npz", lat)
+                if len(seeds) > 1:
+                    _save_lattice(out / f"lattice_seed{seed}.npz", lat)
+                group = [m for m in members if m["seed"] == seed]
+                layers = Layers.of([m["mu"] for m in group], [m["tau"] for m in group],
+                                   [m["Cs"] for m in group], dtype=settings.torch_dtype)
+                rec = RunRecorder(out, lat, group, cfg.run.images, series_file)
+
+                def report(st, _done=done_layers, _n=len(group)):
+                    if progress is not None:
+                        progress(dict(C=float(st.C.mean()) * _n / len(members)
+                                      + cfg.run.C_end * _done / len(members),
+                                      C_end=cfg.run.C_end, broken=int(st.n_broken.sum()),
+                                      done=_done + int((st.next_target >= len(settings.targets())).sum()),
+                                      layers=len(members)))
+
+                res = simulate(lat, layers, settings, recorder=rec, progress=report)
+                rec.flush()
+                for i, m in enumerate(group):
+                    results[m["member"]] = dict(status=res.status[i], first_break_C=float(res.first_break_C[i]),
+                                                n_broken_final=int(res.n_broken[i]))
+                done_layers += len(group)
+        with atomic.replace(out / "members.csv") as f:
+            w = csv.writer(f)
+            w.writerow(["member", "mu", "tau", "Cs", "seed", "status", "first_break_C", "n_broken_final"])
+            for m in members:
+                r = results[m["member"]]
+                w.writerow([m["member"], m["mu"], m["tau"], m["Cs"], m["seed"], r["status"],
+                            r["first_break_C"], r["n_broken_final"]])
+        failed = [m for m, r in results.items() if r["status"] != "complete"]
+        manifest.update(status="complete" if not failed else "failed",
+                        error=None if not failed else f"members {failed} failed: {results[failed[0]]['status']}")
+    except BaseException as e:
+        manifest.update(status="failed", error=f"{type(e).__name__}: {e}")
+        raise
+    finally:
+        manifest.update(end=_now(), wall_seconds=round(time.perf_counter() - t0, 3))
+        _write_manifest(out, manifest)
+    return out
