@@ -128,4 +128,4 @@ def test_inputs_not_mutated(lat):
     copy = {k: v.clone() for k, v in st.__dict__.items()}
     tc.simulate(lat, tc.Layers.of(1.0, 0.01, 0.5), tc.Settings(C_end=0.1), state=st)
     for k, v in copy.items():
-        assert torch.equal(getattr(st, k), v)
+        torch.testing.assert_close(getattr(st, k), v, rtol=0, atol=0, equal_nan=True)
