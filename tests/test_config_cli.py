@@ -1,0 +1,131 @@
+"""Config validation, the CLI's exit codes and the run directory."""
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from torchcrack import config
+from torchcrack.cli import main
+
+TINY = """
+[lattice]
+n = 8
+L = 6.0
+[model]
+mu = 1.0
+tau = 0.01
+Cs = 0.5
+[run]
+name = "tiny"
+C_end = 1.3
+dt_max = 2e-3
+snapshots = [0.5, 1.3]
+[sweep]
+Cs = [0.5, inf]
+"""
+
+
+def write(tmp_path, text, name="c.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+BAD = [
+    ("[model]\nmu = -1.0\n", "[model] mu"),
+    ("[model]\nmu = 0.0\n", "[model] mu"),
+    ("[model]\ntau = -0.1\n", "[model] tau"),
+    ("[model]\nCs = 0.0\n", "[model] Cs"),
+    ("[model]\nCs = nan\n", "[model] Cs"),
+    ("[model]\nmu = inf\n", "[model] mu"),
+    ("[lattice]\nn = 2\n", "[lattice] n"),
+    ("[lattice]\nn = 2.5\n", "[lattice] n"),
+    ("[run]\nC_end = 0.0\n", "[run] C_end"),
+    ("[run]\nC_end = 2.0\nsnapshots = [3.0]\n", "[run] snapshots"),
+    ("[run]\nsnapshots = [0.0]\n", "[run] snapshots"),
+    ("[run]\ndt_max = inf\n", "[run] dt_max"),
+    ("[run]\ncolor = 1\n", "[run] color"),
+    ("[physics]\nmu = 1\n", "[physics]"),
+    ("[model]\nmu = \"soft\"\n", "[model] mu"),
+    ("[sweep]\ntau = [0.01, -1.0]\n", "[sweep] tau"),
+    ("[run]\nintegrator = \"rk4\"\n", "[run] integrator"),
+]
+
+
+@pytest.mark.parametrize("text,key", BAD)
+def test_bad_config_exits_2_and_names_key(tmp_path, capsys, text, key):
+    out = tmp_path / "out"
+    code = main(["run", str(write(tmp_path, text)), "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert key in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_bad_override_and_missing_file(tmp_path, capsys):
+    assert main(["run", str(tmp_path / "nope.toml"), "--quiet"]) == 2
+    assert "not found" in capsys.readouterr().err
+    p = write(tmp_path, TINY)
+    assert main(["run", str(p), "--set", "model.mu=-2", "--quiet", "--out", str(tmp_path / "o")]) == 2
+    assert "[model] mu" in capsys.readouterr().err
+    assert main(["run", str(p), "--set", "nodot=1", "--quiet"]) == 2
+
+
+def test_resolved_config_round_trips(tmp_path):
+    cfg = config.load(write(tmp_path, TINY))
+    again = config.from_dict(__import__("tomllib").loads(config.to_toml(cfg)))
+    assert again == cfg
+    assert [m["Cs"] for m in cfg.members()] == [0.5, float("inf")]
+
+
+def test_run_directory_and_reproducibility(tmp_path):
+    p = write(tmp_path, TINY)
+    dirs = []
+    for k in range(2):
+        out = tmp_path / f"run{k}"
+        assert main(["run", str(p), "--out", str(out), "--quiet"]) == 0
+        dirs.append(out)
+    a = dirs[0]
+    man = json.loads((a / "manifest.json").read_text())
+    assert man["status"] == "complete" and man["layers"] == 2
+    for k in ("torchcrack", "torch", "numpy", "python", "start", "end", "wall_seconds"):
+        assert man[k]
+    lat = np.load(a / "lattice.npz")
+    N, M = lat["points"].shape[0], lat["triangles"].shape[0]
+    assert lat["tri_area"].shape == (M,) and lat["site_area"].shape == (N,)
+    rows = list(csv.DictReader(open(a / "members.csv")))
+    assert [r["status"] for r in rows] == ["complete", "complete"]
+    assert list(rows[0]) == ["member", "mu", "tau", "Cs", "seed", "status", "first_break_C", "n_broken_final"]
+    series = list(csv.DictReader(open(a / "series.csv")))
+    assert list(series[0]) == ["member", "step", "C", "dt", "energy", "n_broken", "n_slip", "cg_iters", "rejected"]
+    last = [r for r in series if r["member"] == "0"][-1]
+    assert int(last["n_broken"]) == int(rows[0]["n_broken_final"])
+    snap = np.load(a / "snapshots" / "m000.npz")
+    assert snap["C"].tolist() == [0.5, 1.3]
+    assert snap["broken"].shape == (2, M) and snap["e1"].shape == (2, M)
+    assert snap["slipping"].shape == (2, N) and snap["u"].shape == (2, N, 2) and snap["w"].shape == (2, N, 2)
+    assert sorted(x.name for x in (a / "images").iterdir()) == [
+        "m000_C000.500.png", "m000_C001.300.png", "m001_C000.500.png", "m001_C001.300.png"]
+    assert config.load(a / "config.toml") == config.load(p)
+    b = dirs[1]
+    for name in ("series.csv", "members.csv"):
+        assert (a / name).read_text() == (b / name).read_text()
+    for k, v in np.load(a / "snapshots" / "m001.npz").items():
+        assert np.array_equal(v, np.load(b / "snapshots" / "m001.npz")[k])
+
+
+def test_existing_out_dir_refused(tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "x").write_text("keep")
+    assert main(["run", str(write(tmp_path, TINY)), "--out", str(out), "--quiet"]) == 2
+    assert (out / "x").read_text() == "keep"
+
+
+def test_module_entry_point(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "torchcrack", "run", str(write(tmp_path, "[model]\nmu = -1\n"))],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "[model] mu" in r.stderr
