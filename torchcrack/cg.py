@@ -6,8 +6,8 @@ columns ``cols`` to the matching columns of ``X (n, len(cols))``. Columns never 
 each has its own step lengths, its own stopping test, and leaves the iteration when it
 converges (the remaining columns are compacted, so a converged column costs nothing).
 
-Stopping rule, per column: ``norm(b - A x) <= tol * norm(b)`` (an all-zero ``b`` gives
-``x = 0`` at once). A column still above it after ``max_iter`` iterations is returned
+Stopping rule, per column: ``norm(b - A x) <= tol * norm(b)`` (rule ``"rhs"``, an all-zero
+``b`` gives ``x = 0`` at once) or ``norm(b - A x) <= tol * norm(b - A x0)`` (rule ``"initial"``). A column still above it after ``max_iter`` iterations is returned
 with ``converged = False``; the caller decides whether that is an error.
 """
 from __future__ import annotations
@@ -18,6 +18,7 @@ from typing import Callable
 import torch
 
 
+RULES = ("rhs", "initial")
 _BLOCK = 1024
 
 
@@ -61,7 +62,7 @@ class CGResult:
 def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch.Tensor,
           x0: torch.Tensor | None = None, *, precond: torch.Tensor | None = None,
           tol: float = 1e-6, max_iter: int = 5000,
-          active: torch.Tensor | None = None) -> CGResult:
+          active: torch.Tensor | None = None, rule: str = "rhs") -> CGResult:
     """Solve ``A_j x_j = b_j`` for every active column j.
 
     Args:
@@ -73,6 +74,7 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
         tol: relative residual tolerance.
         max_iter: iteration cap per column.
         active: (B,) bool, columns to solve; inactive ones return x0 with 0 iterations.
+        rule: ``"rhs"`` or ``"initial"``, see the module docstring.
 
     Shape: all of x, iterations, converged, relres follow b's column count B.
     """
@@ -88,6 +90,67 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
         cols = cols[active]
     if cols.numel() == 0:
         return CGResult(x, iters, converged, relres)
+
+    bb = b[:, cols]
+    xx = x[:, cols]
+    bnorm = colnorm(bb)
+    zero = bnorm == 0
+    if zero.any():
+        x[:, cols[zero]] = 0.0
+        keep = ~zero
+        cols, bb, xx, bnorm = cols[keep], bb[:, keep], xx[:, keep], bnorm[keep]
+    if callable(precond):
+        apply = precond
+    elif precond is None:
+        apply = lambda R, c: R
+    else:
+        apply = lambda R, c: precond[:, c] * R
+    r = bb - matvec(xx, cols)
+    if rule == "initial":
+        bnorm = colnorm(r)
+    elif rule != "rhs":
+        raise ValueError(f"cg rule must be one of {RULES}, got {rule!r}")
+    p = rz = None
+    k = 0
+    while True:
+        # the residual is tested before the preconditioner is applied, so a column whose
+        # initial guess is already converged (an exact extrapolation) costs one product
+        rnorm = colnorm(r)
+        done = rnorm <= tol * bnorm
+        if k >= max_iter:
+            done = torch.ones_like(done)
+        if done.any():
+            # write finished columns back and compact the rest
+            c = cols[done]
+            x[:, c] = xx[:, done]
+            iters[c] = k
+            relres[c] = rnorm[done] / bnorm[done]
+            converged[c] = rnorm[done] <= tol * bnorm[done]
+            keep = ~done
+            if not keep.any():
+                break
+            cols, xx, r, bnorm = cols[keep], xx[:, keep], r[:, keep], bnorm[keep]
+            if p is not None:
+                p, rz = p[:, keep], rz[keep]
+        z = apply(r, cols)
+        rz_new = coldot(r, z)
+        if p is None:
+            p = z
+        else:
+            beta = torch.where(rz != 0, rz_new / rz, 0.0)
+            p = z + beta * p
+        rz = rz_new
+        Ap = matvec(p, cols)
+        pAp = coldot(p, Ap)
+        if not torch.isfinite(pAp).all():
+            raise FloatingPointError("cg.solve: the operator produced a non-finite value")
+        # pAp <= 0 only when p has shrunk to rounding noise (a stalled low-precision
+        # column): freeze it; it leaves unconverged at max_iter or when its residual drops
+        alpha = torch.where(pAp > 0, rz / pAp.clamp_min(torch.finfo(pAp.dtype).tiny), 0.0)
+        xx = xx + alpha * p
+        r = r - alpha * Ap
+        k += 1
+    return CGResult(x, iters, converged, relres)
 
     bb = b[:, cols]
     xx = x[:, cols]

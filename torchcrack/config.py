@@ -4,7 +4,7 @@ Tables and keys (defaults in the dataclasses below, units in SPEC §1):
   [lattice] kind, n, L, jitter, seed, site_area, hull_quality
   [model]   mu, tau, Cs              (Cs = inf: sticky bottom)
   [run]     C_end, dt_max, dt_min, dt_growth, cg_tol, cg_max_iter, integrator, dtype,
-            preconditioner, refactor_iters, snapshots, name, images, threads
+            preconditioner, refactor_iters, cg_rule, locate, slip_iters, snapshots, name, images, threads
   [sweep]   mu, tau, Cs, seed: lists; their cartesian product is the batch (a key
             left out takes the single value of [model] / [lattice])
 Unknown tables or keys, wrong types and values out of range raise :class:`ConfigError`
@@ -22,7 +22,8 @@ from pathlib import Path
 from .lattice import KINDS, SITE_AREA_RULES
 from .precond import PRECONDITIONERS
 from .relaxation import INTEGRATORS
-from .stepping import Settings
+from .cg import RULES
+from .stepping import LOCATE, Settings
 
 
 class ConfigError(ValueError):
@@ -59,6 +60,9 @@ class RunConfig:
     dtype: str = "float64"
     preconditioner: str = "factor"
     refactor_iters: int = 20
+    cg_rule: str = "rhs"
+    locate: str = "bisection"
+    slip_iters: int = 0
     snapshots: tuple[float, ...] = ()
     name: str = "run"
     images: bool = True
@@ -159,6 +163,9 @@ def validate(cfg: Config) -> Config:
     need(0 < ru.dt_min <= ru.dt_max, "[run] dt_min", f"in (0, dt_max = {ru.dt_max:g}]", ru.dt_min)
     need(ru.dt_growth >= 1, "[run] dt_growth", ">= 1", ru.dt_growth)
     need(0 < ru.cg_tol < 1, "[run] cg_tol", "in (0, 1)", ru.cg_tol)
+    need(ru.cg_rule in RULES, "[run] cg_rule", f"one of {RULES}", ru.cg_rule)
+    need(ru.locate in LOCATE, "[run] locate", f"one of {LOCATE}", ru.locate)
+    need(ru.slip_iters >= 0, "[run] slip_iters", "an integer >= 0", ru.slip_iters)
     need(ru.refactor_iters >= 1, "[run] refactor_iters", "an integer >= 1", ru.refactor_iters)
     need(ru.cg_max_iter >= 1, "[run] cg_max_iter", "an integer >= 1", ru.cg_max_iter)
     need(ru.integrator in INTEGRATORS, "[run] integrator", f"one of {INTEGRATORS}", ru.integrator)

@@ -34,5 +34,5 @@ def dt_cap(dt_max: float, tau: torch.Tensor, integrator: str) -> torch.Tensor:
 
 
 def relax(x: torch.Tensor, target: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
-    """x + phi (target - x). x, target: (B, N, 2); phi: (B,)."""
-    return x + phi[:, None, None] * (target - x)
+    """x + phi (target - x); exactly target where phi == 1. x, target: (B, N, 2); phi: (B,)."""
+    return torch.where((phi == 1)[:, None, None], target, x + phi[:, None, None] * (target - x))

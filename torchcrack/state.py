@@ -52,9 +52,11 @@ class State:
         u, w: (B, N, 2) true displacement and true slip.
         U, W: (B, N, 2) instantaneous equilibrium displacement and slip.
         dUdC: (B, N, 2) slope of U over the last accepted step (initial-guess extrapolation).
+        e1: (B, M) energy density of each triangle at C, from u.
         alive: (B, M) bool, unbroken triangles.
         dt: (B,) next trial step.
         cascade: (B,) bool, a quasi-static (tau = 0) layer re-solving at fixed C after a removal.
+        broke: (B,) bool, the last accepted step removed a triangle.
         next_target: (B,) int64 index of the next C target (snapshots, then C_end).
         steps: (B,) int64 accepted steps.
         rejected: (B,) int64 trials rejected since the last accepted step.
@@ -68,9 +70,11 @@ class State:
     U: torch.Tensor
     W: torch.Tensor
     dUdC: torch.Tensor
+    e1: torch.Tensor
     alive: torch.Tensor
     dt: torch.Tensor
     cascade: torch.Tensor
+    broke: torch.Tensor
     next_target: torch.Tensor
     steps: torch.Tensor
     rejected: torch.Tensor
@@ -84,9 +88,11 @@ class State:
         z = torch.zeros(batch, n_sites, 2, dtype=dtype)
         i0 = torch.zeros(batch, dtype=torch.int64)
         return State(C=torch.zeros(batch, dtype=dtype), u=z, w=z.clone(), U=z.clone(), W=z.clone(),
-                     dUdC=z.clone(), alive=torch.ones(batch, n_triangles, dtype=torch.bool),
+                     dUdC=z.clone(), e1=torch.zeros(batch, n_triangles, dtype=dtype),
+                     alive=torch.ones(batch, n_triangles, dtype=torch.bool),
                      dt=torch.full((batch,), dt, dtype=dtype),
-                     cascade=torch.zeros(batch, dtype=torch.bool), next_target=i0,
+                     cascade=torch.zeros(batch, dtype=torch.bool),
+                     broke=torch.zeros(batch, dtype=torch.bool), next_target=i0,
                      steps=i0.clone(), rejected=i0.clone(),
                      first_break=torch.full((batch,), float("nan"), dtype=dtype),
                      failed=torch.zeros(batch, dtype=torch.bool))

@@ -31,6 +31,7 @@ from .operator import StrainOperator, build
 from .state import Layers, State
 from .warnings import TorchcrackWarning
 
+LOCATE = ("bisection", "interpolation")
 SERIES_COLUMNS = ("member", "step", "C", "dt", "energy", "n_broken", "n_slip", "cg_iters", "rejected")
 
 
@@ -50,6 +51,13 @@ class Settings:
         preconditioner: ``"factor"`` or ``"jacobi"``, see :mod:`torchcrack.precond`.
         refactor_iters: with ``"factor"``, a layer whose solve took more CG iterations
             than this gets a fresh factor of its current K.
+        cg_rule: CG stopping rule, ``"rhs"`` (|r| <= cg_tol |b|, the paper's tolerance) or
+            ``"initial"`` (|r| <= cg_tol |r0|, stricter after a good initial guess).
+        locate: how a trial with several candidates is retried: ``"bisection"`` (dt/2) or
+            ``"interpolation"`` (dt cut between the first two linearly interpolated
+            crossing times of e1; falls back to halving when that does not single one out).
+        slip_iters: extra (solve U, project W) rounds per step, making U and W consistent
+            at the end of the step (0: the paper's single pass).
         snapshots: C values (0, C_end] at which snapshots are taken, hit exactly.
     """
 
@@ -63,11 +71,34 @@ class Settings:
     dtype: str = "float64"
     preconditioner: str = "factor"
     refactor_iters: int = 20
+    cg_rule: str = "rhs"
+    locate: str = "bisection"
+    slip_iters: int = 0
     snapshots: tuple[float, ...] = ()
 
     @property
     def torch_dtype(self) -> torch.dtype:
         return {"float64": torch.float64, "float32": torch.float32}[self.dtype]
+
+    def check(self) -> None:
+        """Raise ValueError naming the first setting out of range."""
+        choices = dict(integrator=relaxation.INTEGRATORS, dtype=("float64", "float32"),
+                       preconditioner=precond.PRECONDITIONERS, cg_rule=cg.RULES, locate=LOCATE)
+        for key, allowed in choices.items():
+            if getattr(self, key) not in allowed:
+                raise ValueError(f"run.{key} must be one of {allowed}, got {getattr(self, key)!r}")
+        if not (self.C_end > 0 and math.isfinite(self.C_end)):
+            raise ValueError(f"run.C_end must be finite and > 0, got {self.C_end!r}")
+        if not (0 < self.dt_min <= self.dt_max < math.inf):
+            raise ValueError(f"run.dt_min and run.dt_max need 0 < dt_min <= dt_max < inf, "
+                             f"got {self.dt_min!r}, {self.dt_max!r}")
+        if not 0 < self.cg_tol < 1:
+            raise ValueError(f"run.cg_tol must be in (0, 1), got {self.cg_tol!r}")
+        if self.slip_iters < 0:
+            raise ValueError(f"run.slip_iters must be >= 0, got {self.slip_iters!r}")
+        for c in self.snapshots:
+            if not 0 < c <= self.C_end:
+                raise ValueError(f"run.snapshots must lie in (0, C_end = {self.C_end:g}], got {c!r}")
 
     def targets(self) -> list[float]:
         """Sorted C values the stepper must hit: the snapshots and C_end."""
@@ -165,13 +196,13 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         :class:`Result`. A layer whose CG fails to converge stops with status
         ``"failed: ..."``; the others run on unaffected.
     """
+    settings.check()
     dtype = settings.torch_dtype
     op = lattice if isinstance(lattice, StrainOperator) else build(lattice, dtype)
     layers = Layers.of(layers.mu, layers.tau, layers.Cs, dtype=dtype)
     B, N, M = layers.batch, op.n_unknowns // 2, op.n_triangles
-    targets_list = settings.targets()
     snap_set = {float(s) for s in settings.snapshots}
-    targets = torch.tensor(targets_list + [math.inf], dtype=dtype)
+    targets = torch.tensor(settings.targets() + [math.inf], dtype=dtype)
     cap = relaxation.dt_cap(settings.dt_max, layers.tau, settings.integrator)
     if settings.integrator == "euler" and bool((cap < settings.dt_max).any()):
         warnings.warn(f"euler integrator: dt capped at tau for layers with tau < dt_max = "
@@ -179,15 +210,13 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
                       "use run.integrator = 'exact' to step further", TorchcrackWarning, stacklevel=2)
     dt_min = torch.minimum(torch.full_like(cap, settings.dt_min), cap)
     st = state if state is not None else State.initial(B, N, M, float(settings.dt_max), dtype)
+    if st.C.shape != (B,) or st.u.shape[1] != N or st.alive.shape[1] != M:
+        raise ValueError(f"state has batch {tuple(st.C.shape)}, {st.u.shape[1]} sites, {st.alive.shape[1]} "
+                         f"triangles; the run has {B} layers, {N} sites, {M} triangles")
     st = st.set(dt=torch.minimum(st.dt, cap))
     mem = MemoryRecorder() if recorder is None else None
     rec = recorder if recorder is not None else mem
-    any_slip = bool(torch.isfinite(layers.Cs).any())
-    if settings.preconditioner not in precond.PRECONDITIONERS:
-        raise ValueError(f"run.preconditioner must be one of {precond.PRECONDITIONERS}, "
-                         f"got {settings.preconditioner!r}")
-    factor = precond.FactorPreconditioner(op, layers.mu) if settings.preconditioner == "factor" else None
-    stiff = Stiffness(op, layers.mu)
+    relax = _Relaxation(op, layers, settings)
     failures: dict[int, str] = {}
     solves = 0
     t0 = time.perf_counter()
@@ -197,37 +226,20 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         running = ~st.failed & torch.isfinite(target)
         if not running.any():
             break
-        # 1. trial C, cut to hit the next target exactly
+        # 1. trial C, cut to hit the next target exactly (a cascade stays at its C)
         C_try = torch.where(st.C + st.dt >= target, target, st.C + st.dt)
         C_try = torch.where(st.cascade | ~running, st.C, C_try)
         dt_try = C_try - st.C
-        # 2. equilibrium U for the trial C and current W
-        wts = op.weights(layers.mu, st.alive.T)
-        W_cols = _columns(st.W)
-        rhs = op.rhs(C_try, W_cols, wts)
-        x0 = _columns(st.U + dt_try[:, None, None] * st.dUdC)
-        matvec = stiff.bind(st.alive)
-        sol = cg.solve(matvec, rhs, x0, precond=factor or 1.0 / op.diagonal(wts), tol=settings.cg_tol,
-                       max_iter=settings.cg_max_iter, active=running)
-        solves += int(running.sum())
-        failed_now = running & ~sol.converged
-        U_new = _sites(sol.x)
-        phi = relaxation.factor(dt_try, layers.tau, settings.integrator)
-        u_new = relaxation.relax(st.u, U_new, phi)
-        # 3. slip
-        if any_slip:
-            W_new, slipping = slip.project(U_new, st.W, layers.Cs, op.site_area)
-            w_new = relaxation.relax(st.w, W_new, phi)
-        else:
-            W_new, w_new = st.W, st.w
-            slipping = torch.zeros(B, N, dtype=torch.bool)
+        # 2.-3. equilibrium, relaxation and slip
+        tr = relax.trial(st, C_try, dt_try, running)
+        solves += tr.solves
+        failed_now = running & ~tr.converged
         # 4. breaking
-        e1 = energy.e1(op.strain(_columns(u_new)), C_try, layers.mu)
+        e1 = energy.e1(op.strain(_columns(tr.u)), C_try, layers.mu)
         cand = breaking.candidates(e1, st.alive)
         n_cand = cand.sum(-1)
-        can_shrink = ~st.cascade & (dt_try > dt_min)
         ok = running & ~failed_now
-        reject = ok & (n_cand > 1) & can_shrink
+        reject = ok & (n_cand > 1) & ~st.cascade & (dt_try > dt_min)
         accept = ok & ~reject
         victim = breaking.strongest(e1, cand)
         remove = accept & (victim >= 0)
@@ -236,42 +248,42 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         alive_new[rows, victim[rows]] = False
         reached = accept & (C_try == target)
         cascade_new = remove & (layers.tau == 0)
-        grow = torch.minimum(st.dt * settings.dt_growth, cap)
-        dUdC = torch.where((dt_try > 0)[:, None, None],
-                           (U_new - st.U) / torch.where(dt_try > 0, dt_try, 1.0)[:, None, None], st.dUdC)
+        # the slope of U feeds the next initial guess; a step that follows a removal
+        # carries the jump of U from that removal, which is no rate
+        slope_ok = (dt_try > 0) & ~st.broke
+        dUdC = torch.where(slope_ok[:, None, None],
+                           (tr.U - st.U) / torch.where(slope_ok, dt_try, 1.0)[:, None, None], st.dUdC)
         new = State(
-            C=C_try, u=u_new, w=w_new, U=U_new, W=W_new, dUdC=dUdC, alive=alive_new,
-            dt=torch.where(st.cascade, st.dt, grow), cascade=cascade_new,
+            C=C_try, u=tr.u, w=tr.w, U=tr.U, W=tr.W, dUdC=dUdC, e1=e1, alive=alive_new,
+            dt=torch.where(st.cascade, st.dt, torch.minimum(st.dt * settings.dt_growth, cap)),
+            cascade=cascade_new, broke=remove,
             next_target=st.next_target + (reached & ~cascade_new).long(),
             steps=st.steps + 1, rejected=torch.zeros_like(st.rejected),
             first_break=torch.where(remove & torch.isnan(st.first_break), C_try, st.first_break),
             failed=st.failed)
-        energy_now = energy.total(op, e1, alive_new, u_new, w_new)
+        energy_now = energy.total(op, e1, alive_new, tr.u, tr.w)
         rejected_before = st.rejected
+        retry = _retry_dt(settings.locate, st.e1, e1, cand, dt_try, dt_min)
         st = st.select(accept, new)
-        st = st.set(dt=torch.where(reject, torch.maximum(dt_try / 2, dt_min), st.dt),
+        st = st.set(dt=torch.where(reject, retry, st.dt),
                     rejected=torch.where(reject, st.rejected + 1, st.rejected),
                     failed=st.failed | failed_now)
         for b in torch.nonzero(failed_now).flatten().tolist():
             failures[b] = (f"CG did not converge in {settings.cg_max_iter} iterations at "
-                           f"C = {float(C_try[b]):.6g} (relative residual {float(sol.relres[b]):.3g})")
+                           f"C = {float(C_try[b]):.6g} (relative residual {float(tr.relres[b]):.3g})")
         if accept.any():
             idx = torch.nonzero(accept).flatten()
             rec.rows({
                 "member": idx.numpy(), "step": st.steps[idx].numpy(), "C": C_try[idx].numpy(),
                 "dt": dt_try[idx].numpy(), "energy": energy_now[idx].numpy(),
-                "n_broken": st.n_broken[idx].numpy(), "n_slip": slipping[idx].sum(-1).numpy(),
-                "cg_iters": sol.iterations[idx].numpy(), "rejected": rejected_before[idx].numpy()})
-            snap = reached & ~cascade_new
-            for b in torch.nonzero(snap).flatten().tolist():
+                "n_broken": st.n_broken[idx].numpy(), "n_slip": tr.slipping[idx].sum(-1).numpy(),
+                "cg_iters": tr.iterations[idx].numpy(), "rejected": rejected_before[idx].numpy()})
+            for b in torch.nonzero(reached & ~cascade_new).flatten().tolist():
                 if float(C_try[b]) in snap_set:
                     rec.snapshot(b, {"C": np.float64(C_try[b]), "broken": (~alive_new[b]).numpy(),
-                                     "e1": e1[b].numpy(), "slipping": slipping[b].numpy(),
-                                     "u": u_new[b].numpy(), "w": w_new[b].numpy()})
-        if factor is not None:
-            stale = accept & (sol.iterations > settings.refactor_iters)
-            if stale.any():
-                factor.refresh(torch.nonzero(stale).flatten(), st.alive)
+                                     "e1": e1[b].numpy(), "slipping": tr.slipping[b].numpy(),
+                                     "u": tr.u[b].numpy(), "w": tr.w[b].numpy()})
+        relax.refresh(accept, tr.iterations, st.alive)
         if progress is not None:
             progress(st)
 
@@ -279,3 +291,84 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
     return Result(state=st, status=status, series=mem.series() if mem else None,
                   snapshots=mem.snapshots() if mem else None,
                   wall_seconds=time.perf_counter() - t0, solves=solves)
+
+
+def _retry_dt(locate: str, e1_old: torch.Tensor, e1_new: torch.Tensor, cand: torch.Tensor,
+              dt_try: torch.Tensor, dt_min: torch.Tensor) -> torch.Tensor:
+    """dt of the retry of a trial with several candidates. (B,) each; e1, cand (B, M)."""
+    half = torch.maximum(dt_try / 2, dt_min)
+    if locate == "bisection":
+        return half
+    # fraction of the step at which each candidate crossed, e1 taken linear over the step
+    rise = e1_new - e1_old
+    frac = torch.where(cand & (rise > 0), (breaking.THRESHOLD - e1_old) / torch.where(rise > 0, rise, 1.0),
+                       torch.full_like(e1_new, math.inf)).clamp(min=0.0)
+    two = torch.topk(frac, k=min(2, frac.shape[-1]), dim=-1, largest=False).values
+    if two.shape[-1] < 2:
+        return half
+    mid = 0.5 * (two[:, 0] + two[:, 1])
+    good = torch.isfinite(mid) & (two[:, 1] > two[:, 0])
+    cut = torch.clamp(mid * dt_try, max=0.9 * dt_try)
+    return torch.where(good, torch.maximum(cut, dt_min), half)
+
+
+@dataclass(frozen=True)
+class _Trial:
+    U: torch.Tensor
+    u: torch.Tensor
+    W: torch.Tensor
+    w: torch.Tensor
+    slipping: torch.Tensor
+    iterations: torch.Tensor
+    converged: torch.Tensor
+    relres: torch.Tensor
+    solves: int
+
+
+class _Relaxation:
+    """Steps 2-3 of a trial: U from one batched CG, slip of W, Kelvin relaxation of u and w."""
+
+    def __init__(self, op: StrainOperator, layers: Layers, settings: Settings):
+        self.op, self.layers, self.settings = op, layers, settings
+        self.stiff = Stiffness(op, layers.mu)
+        self.factor = precond.FactorPreconditioner(op, layers.mu) if settings.preconditioner == "factor" else None
+        self.any_slip = bool(torch.isfinite(layers.Cs).any())
+
+    def solve(self, st: State, C: torch.Tensor, W: torch.Tensor, x0: torch.Tensor, active: torch.Tensor):
+        op, s = self.op, self.settings
+        wts = op.weights(self.layers.mu, st.alive.T)
+        rhs = op.rhs(C, _columns(W), wts)
+        P = self.factor if self.factor is not None else 1.0 / op.diagonal(wts)
+        return cg.solve(self.stiff.bind(st.alive), rhs, _columns(x0), precond=P, tol=s.cg_tol,
+                        max_iter=s.cg_max_iter, active=active, rule=s.cg_rule)
+
+    def trial(self, st: State, C: torch.Tensor, dt: torch.Tensor, active: torch.Tensor) -> _Trial:
+        sol = self.solve(st, C, st.W, st.U + dt[:, None, None] * st.dUdC, active)
+        U, iters, conv = _sites(sol.x), sol.iterations, sol.converged
+        solves = int(active.sum())
+        W = st.W
+        slipping = torch.zeros(U.shape[:2], dtype=torch.bool)
+        if self.any_slip:
+            W, slipping = slip.project(U, st.W, self.layers.Cs, self.op.site_area)
+            for _ in range(self.settings.slip_iters):
+                again = active & slipping.any(-1)
+                if not again.any():
+                    break
+                sol = self.solve(st, C, W, U, again)
+                U = torch.where(again[:, None, None], _sites(sol.x), U)
+                iters, conv = iters + sol.iterations, conv & sol.converged
+                solves += int(again.sum())
+                W2, slip2 = slip.project(U, W, self.layers.Cs, self.op.site_area)
+                W, slipping = torch.where(again[:, None, None], W2, W), slipping | (slip2 & again[:, None])
+        phi = relaxation.factor(dt, self.layers.tau, self.settings.integrator)
+        u = relaxation.relax(st.u, U, phi)
+        w = relaxation.relax(st.w, W, phi) if self.any_slip else st.w
+        return _Trial(U=U, u=u, W=W, w=w, slipping=slipping, iterations=iters, converged=conv,
+                      relres=sol.relres, solves=solves)
+
+    def refresh(self, accept: torch.Tensor, iterations: torch.Tensor, alive: torch.Tensor) -> None:
+        """Refactor the K of layers whose accepted solve needed many iterations."""
+        if self.factor is not None:
+            stale = accept & (iterations > self.settings.refactor_iters)
+            if stale.any():
+                self.factor.refresh(torch.nonzero(stale).flatten(), alive)
