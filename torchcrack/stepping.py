@@ -50,7 +50,8 @@ class Settings:
         dtype: ``"float64"`` or ``"float32"``.
         preconditioner: ``"factor"`` or ``"jacobi"``, see :mod:`torchcrack.precond`.
         refactor_iters: with ``"factor"``, a layer whose solve took more CG iterations
-            than this gets a fresh factor of its current K.
+            than this gets a fresh factor of its current K (a safeguard: the factor with
+            its low-rank update is exact, one iteration per solve).
         cg_rule: CG stopping rule, ``"rhs"`` (|r| <= cg_tol |b|, the paper's tolerance) or
             ``"initial"`` (|r| <= cg_tol |r0|, stricter after a good initial guess).
         locate: how a trial with several candidates is retried: ``"bisection"`` (dt/2) or
@@ -283,7 +284,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
                     rec.snapshot(b, {"C": np.float64(C_try[b]), "broken": (~alive_new[b]).numpy(),
                                      "e1": e1[b].numpy(), "slipping": tr.slipping[b].numpy(),
                                      "u": tr.u[b].numpy(), "w": tr.w[b].numpy()})
-        relax.refresh(accept, tr.iterations, st.alive)
+        relax.update(accept, tr.iterations, remove, victim, st.alive)
         if progress is not None:
             progress(st)
 
@@ -366,9 +367,18 @@ class _Relaxation:
         return _Trial(U=U, u=u, W=W, w=w, slipping=slipping, iterations=iters, converged=conv,
                       relres=sol.relres, solves=solves)
 
-    def refresh(self, accept: torch.Tensor, iterations: torch.Tensor, alive: torch.Tensor) -> None:
-        """Refactor the K of layers whose accepted solve needed many iterations."""
-        if self.factor is not None:
-            stale = accept & (iterations > self.settings.refactor_iters)
-            if stale.any():
-                self.factor.refresh(torch.nonzero(stale).flatten(), alive)
+    def update(self, accept: torch.Tensor, iterations: torch.Tensor, remove: torch.Tensor,
+               victim: torch.Tensor, alive: torch.Tensor) -> None:
+        """Keep the factors equal to each layer's K after the removals; alive (B, M) is after them.
+
+        A layer whose accepted solve still needed many iterations (rounding piling up in
+        the low-rank update) is refactored as a safeguard.
+        """
+        if self.factor is None:
+            return
+        if remove.any():
+            rows = torch.nonzero(remove).flatten()
+            self.factor.broke(rows, victim[rows], alive)
+        stale = accept & (iterations > self.settings.refactor_iters)
+        if stale.any():
+            self.factor.refresh(torch.nonzero(stale).flatten(), alive)
