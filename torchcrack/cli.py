@@ -2,6 +2,7 @@
 
   torchcrack run CONFIG [--out DIR] [--set section.key=value ...]   -> torchcrack.rundir.run
   torchcrack theory1d [--out DIR] [--quick]                           -> torchcrack.oned.report.write_report
+  torchcrack bench accuracy|speed [--quick] [--out DIR]              -> torchcrack.bench.{accuracy,speed}.run
 Exit codes: 0 success, 1 a run failed, 2 bad input (config, arguments), 130 interrupted.
 """
 from __future__ import annotations
@@ -81,6 +82,15 @@ def _cmd_theory1d(args) -> int:
     return 0
 
 
+def _cmd_bench(args) -> int:
+    import importlib
+    mod = importlib.import_module(f"torchcrack.bench.{args.which}")
+    out = args.out or f"runs/bench-{args.which}"
+    summary = mod.run(out, quick=args.quick, progress=not args.quiet)
+    print(f"{out}: " + ", ".join(f"{k} = {v}" for k, v in summary.items()))
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="torchcrack", description=__doc__.splitlines()[0])
     p.add_argument("--version", action="version", version=f"torchcrack {__version__}")
@@ -97,6 +107,12 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--quick", action="store_true", help="fewer spacings (for a smoke test)")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=_cmd_theory1d)
+    b = sub.add_parser("bench", help="measure the speed/accuracy trade of the numerical settings")
+    b.add_argument("which", choices=["accuracy", "speed"])
+    b.add_argument("--out", help="output directory (default runs/bench-<which>)")
+    b.add_argument("--quick", action="store_true", help="small sizes, for CI")
+    b.add_argument("--quiet", action="store_true")
+    b.set_defaults(func=_cmd_bench)
     return p
 
 
