@@ -15,6 +15,7 @@ other operation is elementwise per layer.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
@@ -32,6 +33,7 @@ from .state import Layers, State
 from .warnings import TorchcrackWarning
 
 LOCATE = ("bisection", "interpolation")
+FLOAT32_TOL_FLOOR = 1e-5   # ~100 float32 epsilons: the smallest relative residual float32 CG reliably reaches
 SERIES_COLUMNS = ("member", "step", "C", "dt", "energy", "n_broken", "n_slip", "cg_iters", "rejected")
 
 
@@ -209,6 +211,11 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         warnings.warn(f"euler integrator: dt capped at tau for layers with tau < dt_max = "
                       f"{settings.dt_max:g} (explicit relaxation is unstable for dt > 2 tau); "
                       "use run.integrator = 'exact' to step further", TorchcrackWarning, stacklevel=2)
+    if settings.dtype == "float32" and settings.cg_tol < FLOAT32_TOL_FLOOR:
+        warnings.warn(f"cg_tol = {settings.cg_tol:g} is below what float32 residuals can reach; "
+                      f"using {FLOAT32_TOL_FLOOR:g} (use dtype = 'float64' for tighter solves)",
+                      TorchcrackWarning, stacklevel=2)
+        settings = dataclasses.replace(settings, cg_tol=FLOAT32_TOL_FLOOR)
     dt_min = torch.minimum(torch.full_like(cap, settings.dt_min), cap)
     st = state if state is not None else State.initial(B, N, M, float(settings.dt_max), dtype)
     if st.C.shape != (B,) or st.u.shape[1] != N or st.alive.shape[1] != M:
