@@ -12,7 +12,7 @@ triangle m, shape (3M, 2N). The elastic energy of a layer is then
     K = S^T diag(w) S + diag(k2 V (x) 1_2),   w = T_m alive_m [kappa, mu, mu],
     f = -S_a^T (kappa C T alive) + k2 V W,
 so per-layer mu and broken triangles are per-layer weights ``w (3M, B)`` on one shared
-S, never a per-layer copy of the lattice. S is assembled once as a COO tensor; products
+S, never a per-layer copy of the lattice (products with K itself: :mod:`torchcrack.stiffness`). S is assembled once as a COO tensor; products
 run on its CSR form (torch's COO product on CPU is about 70x slower, MEASUREMENTS.md).
 
 Products: :func:`spmm`. On CPU it runs scipy's CSR kernel on the very same buffers (no
@@ -78,10 +78,6 @@ class StrainOperator:
         """Per-layer mode weights T alive [kappa, mu, mu]. mu: (B,), alive: (M, B) bool -> (3M, B)."""
         ta = self.tri_area[:, None] * alive.to(self.tri_area.dtype)
         return torch.cat([KAPPA * ta, mu[None, :] * ta, mu[None, :] * ta], dim=0)
-
-    def matvec(self, X: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-        """K X for every column. X: (2N, B), w: (3M, B) -> (2N, B)."""
-        return spmm(self.St, w * spmm(self.S, X)) + self.spring * X
 
     def diagonal(self, w: torch.Tensor) -> torch.Tensor:
         """diag K per column, (2N, B), for the Jacobi preconditioner."""

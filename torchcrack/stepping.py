@@ -7,7 +7,8 @@ One pass of the loop makes one trial step for every running layer at once:
   4. e1 from u at the new C; candidates e1 >= 1/2.
 A layer accepts its trial when it has at most one candidate, or when its dt cannot
 shrink further (dt_min, or a tau = 0 cascade at fixed C) in which case only the
-strongest candidate is removed. Otherwise it rejects and retries with dt/2. After an
+strongest candidate is removed. Otherwise it rejects and retries with a smaller dt
+(halved, or cut at the interpolated crossing times: ``locate``). After an
 accepted step dt grows by ``dt_growth`` up to the cap (dt_max, and tau for euler).
 With tau = 0 a removal starts a cascade: the layer is re-solved at the same C until no
 candidate is left. Layers never interact: each CG column stops on its own, and every
@@ -26,10 +27,10 @@ import numpy as np
 import torch
 
 from . import breaking, cg, energy, precond, relaxation, slip
-from .stiffness import Stiffness
 from .lattice import Lattice
 from .operator import StrainOperator, build
 from .state import Layers, State
+from .stiffness import Stiffness
 from .warnings import TorchcrackWarning
 
 LOCATE = ("bisection", "interpolation")
