@@ -129,3 +129,21 @@ def test_inputs_not_mutated(lat):
     tc.simulate(lat, tc.Layers.of(1.0, 0.01, 0.5), tc.Settings(C_end=0.1), state=st)
     for k, v in copy.items():
         torch.testing.assert_close(getattr(st, k), v, rtol=0, atol=0, equal_nan=True)
+
+
+def test_resume_from_a_state_equals_one_run(lat):
+    """Stopping at C = 1.25 and continuing from the state gives the same run (checkpoint/resume).
+
+    The whole run has a snapshot at 1.25 so that both cut a step there."""
+    layers = tc.Layers.of([1.0, 0.3], [0.01, 0.05], [0.5, 0.3])
+    whole = tc.simulate(lat, layers, tc.Settings(C_end=1.4, snapshots=(1.25,)))
+    first = tc.simulate(lat, layers, tc.Settings(C_end=1.25))
+    assert (first.n_broken > 0).any()
+    rest = tc.simulate(lat, layers, tc.Settings(C_end=1.4),
+                       state=first.state.set(next_target=torch.zeros(2, dtype=torch.int64)))
+    assert torch.equal(rest.state.alive, whole.state.alive)
+    torch.testing.assert_close(rest.state.u, whole.state.u, rtol=1e-9, atol=1e-11)
+    tail = whole.series["C"] > 1.25
+    for k in ("C", "n_broken", "n_slip"):
+        assert np.array_equal(rest.series[k], whole.series[k][tail]), k
+    assert (rest.series["cg_iters"] <= 1).all()      # the factor was rebuilt for the cracked layers

@@ -225,7 +225,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
     st = st.set(dt=torch.minimum(st.dt, cap))
     mem = MemoryRecorder() if recorder is None else None
     rec = recorder if recorder is not None else mem
-    relax = _Relaxation(op, layers, settings)
+    relax = _Relaxation(op, layers, settings, st.alive)
     failures: dict[int, str] = {}
     solves = 0
     t0 = time.perf_counter()
@@ -337,10 +337,15 @@ class _Trial:
 class _Relaxation:
     """Steps 2-3 of a trial: U from one batched CG, slip of W, Kelvin relaxation of u and w."""
 
-    def __init__(self, op: StrainOperator, layers: Layers, settings: Settings):
+    def __init__(self, op: StrainOperator, layers: Layers, settings: Settings, alive: torch.Tensor):
         self.op, self.layers, self.settings = op, layers, settings
         self.stiff = Stiffness(op, layers.mu)
-        self.factor = precond.FactorPreconditioner(op, layers.mu) if settings.preconditioner == "factor" else None
+        self.factor = None
+        if settings.preconditioner == "factor":
+            self.factor = precond.FactorPreconditioner(op, layers.mu)
+            cracked = torch.nonzero(~alive.all(-1)).flatten()
+            if cracked.numel():            # a resumed state: factor what is left of each layer
+                self.factor.refresh(cracked, alive)
         self.any_slip = bool(torch.isfinite(layers.Cs).any())
 
     def solve(self, st: State, C: torch.Tensor, W: torch.Tensor, x0: torch.Tensor, active: torch.Tensor):
