@@ -129,3 +129,35 @@ def test_module_entry_point(tmp_path):
     r = subprocess.run([sys.executable, "-m", "torchcrack", "run", str(write(tmp_path, "[model]\nmu = -1\n"))],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "[model] mu" in r.stderr
+
+
+def test_interrupted_run_keeps_finished_work_and_says_failed(tmp_path):
+    from torchcrack import rundir
+    cfg = config.load(write(tmp_path, TINY))
+    calls = [0]
+
+    def progress(info):
+        calls[0] += 1
+        if calls[0] == 400:                     # past the 0.5 snapshot (250 steps of 2e-3)
+            raise KeyboardInterrupt
+
+    out = tmp_path / "cut"
+    with pytest.raises(KeyboardInterrupt):
+        rundir.run(cfg, out, progress=progress)
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["status"] == "failed" and "KeyboardInterrupt" in man["error"]
+    rows = list(csv.DictReader(open(out / "series.csv")))
+    assert len(rows) > 100
+    assert np.load(out / "snapshots" / "m000.npz")["C"].tolist() == [0.5]
+    assert not (out / "members.csv").exists()       # nothing that looks complete
+
+
+def test_seed_sweep_writes_one_lattice_per_seed(tmp_path):
+    text = TINY.replace("Cs = [0.5, inf]", "seed = [0, 1]").replace("C_end = 1.3", "C_end = 0.2") \
+        .replace("snapshots = [0.5, 1.3]", "snapshots = [0.2]")
+    out = tmp_path / "seeds"
+    assert main(["run", str(write(tmp_path, text)), "--out", str(out), "--quiet"]) == 0
+    a, b = np.load(out / "lattice_seed0.npz"), np.load(out / "lattice_seed1.npz")
+    assert not np.array_equal(a["points"], b["points"])
+    assert np.array_equal(np.load(out / "lattice.npz")["points"], a["points"])
+    assert [r["seed"] for r in csv.DictReader(open(out / "members.csv"))] == ["0", "1"]
