@@ -136,37 +136,38 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
     _write_manifest(out, manifest)
     t0 = time.perf_counter()
     results: dict[int, dict] = {}
+    rec = None
+    series_file = open(out / "series.csv", "w", newline="")
     try:
+        csv.writer(series_file).writerow(SERIES_COLUMNS)
         seeds = list(dict.fromkeys(m["seed"] for m in members))
         settings = cfg.run.settings()
-        with open(out / "series.csv", "w", newline="") as series_file:
-            csv.writer(series_file).writerow(SERIES_COLUMNS)
-            done_layers = 0
-            for k, seed in enumerate(seeds):
-                lat = _lattice_of(cfg, seed)
-                if k == 0:
-                    _save_lattice(out / "lattice.npz", lat)
-                if len(seeds) > 1:
-                    _save_lattice(out / f"lattice_seed{seed}.npz", lat)
-                group = [m for m in members if m["seed"] == seed]
-                layers = Layers.of([m["mu"] for m in group], [m["tau"] for m in group],
-                                   [m["Cs"] for m in group], dtype=settings.torch_dtype)
-                rec = RunRecorder(out, lat, group, cfg.run.images, series_file)
+        done_layers = 0
+        for k, seed in enumerate(seeds):
+            lat = _lattice_of(cfg, seed)
+            if k == 0:
+                _save_lattice(out / "lattice.npz", lat)
+            if len(seeds) > 1:
+                _save_lattice(out / f"lattice_seed{seed}.npz", lat)
+            group = [m for m in members if m["seed"] == seed]
+            layers = Layers.of([m["mu"] for m in group], [m["tau"] for m in group],
+                               [m["Cs"] for m in group], dtype=settings.torch_dtype)
+            rec = RunRecorder(out, lat, group, cfg.run.images, series_file)
 
-                def report(st, _done=done_layers, _n=len(group)):
-                    if progress is not None:
-                        progress(dict(C=float(st.C.mean()) * _n / len(members)
-                                      + cfg.run.C_end * _done / len(members),
-                                      C_end=cfg.run.C_end, broken=int(st.n_broken.sum()),
-                                      done=_done + int((st.next_target >= len(settings.targets())).sum()),
-                                      layers=len(members)))
+            def report(st, _done=done_layers, _n=len(group)):
+                if progress is not None:
+                    progress(dict(C=float(st.C.mean()) * _n / len(members)
+                                  + cfg.run.C_end * _done / len(members),
+                                  C_end=cfg.run.C_end, broken=int(st.n_broken.sum()),
+                                  done=_done + int((st.next_target >= len(settings.targets())).sum()),
+                                  layers=len(members)))
 
-                res = simulate(lat, layers, settings, recorder=rec, progress=report)
-                rec.flush()
-                for i, m in enumerate(group):
-                    results[m["member"]] = dict(status=res.status[i], first_break_C=float(res.first_break_C[i]),
-                                                n_broken_final=int(res.n_broken[i]))
-                done_layers += len(group)
+            res = simulate(lat, layers, settings, recorder=rec, progress=report)
+            rec.flush()
+            for i, m in enumerate(group):
+                results[m["member"]] = dict(status=res.status[i], first_break_C=float(res.first_break_C[i]),
+                                            n_broken_final=int(res.n_broken[i]))
+            done_layers += len(group)
         with atomic.replace(out / "members.csv") as f:
             w = csv.writer(f)
             w.writerow(["member", "mu", "tau", "Cs", "seed", "status", "first_break_C", "n_broken_final"])
@@ -178,9 +179,12 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
         manifest.update(status="complete" if not failed else "failed",
                         error=None if not failed else f"members {failed} failed: {results[failed[0]]['status']}")
     except BaseException as e:
+        if rec is not None:
+            rec.flush()                          # keep every finished step
         manifest.update(status="failed", error=f"{type(e).__name__}: {e}")
         raise
     finally:
+        series_file.close()
         manifest.update(end=_now(), wall_seconds=round(time.perf_counter() - t0, 3))
         _write_manifest(out, manifest)
     return out
