@@ -66,7 +66,7 @@ class RunConfig:
     snapshots: tuple[float, ...] = ()
     name: str = "run"
     images: bool = True
-    threads: int = 0
+    threads: int = 1
 
     def settings(self) -> Settings:
         """The numerical settings handed to :func:`torchcrack.simulate`."""
