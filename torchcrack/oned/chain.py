@@ -44,7 +44,8 @@ from . import tridiag
 SLIP, STICK, BREAK_H, BREAK_V = 0, 1, 2, 3
 EVENT_NAMES = {SLIP: "slip", STICK: "stick", BREAK_H: "break_h", BREAK_V: "break_v"}
 _F = torch.float64
-_EPS_ANCHOR = 1e-10  # weak anchoring (relative to K2) so a wholly slipping cell stays non-singular
+_EPS_ANCHOR = 1e-10
+_TOL_SET = 1e-9      # relative tolerance of the friction threshold in the return mapping  # weak anchoring (relative to K2) so a wholly slipping cell stays non-singular
 
 
 @dataclass(frozen=True)
@@ -262,9 +263,12 @@ class _Chain:
             u = self.solve_at(st)
             stick = self.valid & st.alive_v & (st.sig == 0) & self.slippy
             g = u - w_old
-            new_slip = stick & (g.abs() > self.ds * (1 + 1e-12))
+            # tolerances of 1e-9 d_s: nodes exactly at the threshold are neutral, and switching them
+            # on rounding noise makes the active set cycle
+            tol = _TOL_SET * torch.where(self.slippy, self.ds, 1.0)
+            new_slip = stick & (g.abs() > self.ds + tol)
             w_try = u - st.sig * torch.where(self.slippy, self.ds, 0.0)
-            back = (st.sig != 0) & (st.sig * (w_try - w_old) < -1e-13 * (1 + w_old.abs()))
+            back = (st.sig != 0) & (st.sig * (w_try - w_old) < -tol)
             if not bool((new_slip | back).any()):
                 break
             st.sig = torch.where(new_slip, torch.sign(g), torch.where(back, 0.0, st.sig))
@@ -328,13 +332,18 @@ def initial_state(p: ChainParams) -> ChainState:
 
 
 # ----------------------------------------------------------------------------- driver
-def _first_crossing(level, value, rate):
-    """Smallest ds >= 0 with |value + rate ds| = level (inf if never; 0 if already beyond)."""
-    with torch.no_grad():
-        ds = (torch.sign(rate) * level - value) / rate
-        ds = torch.where(rate.abs() > 1e-300, ds, float("inf"))
-        ds = torch.where(value.abs() >= level, 0.0, ds)
-        return torch.nan_to_num(ds.clamp(min=0.0), nan=float("inf"))
+def _first_crossing(level, value, rate, outward_only=False):
+    """Smallest ds >= 0 with |value + rate ds| = level (inf if never).
+
+    At or beyond the level: 0 (an event now), except with ``outward_only`` where a value
+    moving back inside (a node at the friction threshold whose force is falling) is no event.
+    """
+    ds = (torch.sign(rate) * level - value) / rate
+    ds = torch.where(rate.abs() > 1e-300, ds, float("inf"))
+    beyond = value.abs() >= level
+    now = beyond & (torch.sign(value) * rate > 0) if outward_only else beyond
+    ds = torch.where(now, 0.0, torch.where(beyond, float("inf"), ds))
+    return torch.nan_to_num(ds.clamp(min=0.0), nan=float("inf"))
 
 
 def simulate(p: ChainParams, s_end, *, stop_at_first_break: bool = False, ds_max: float | None = None,
@@ -353,6 +362,7 @@ def simulate(p: ChainParams, s_end, *, stop_at_first_break: bool = False, ds_max
         raise ValueError("ds_max must be given (> 0) with criterion 'griffith'")
     g_thr = p.k1 * p.s_gamma ** 2 / p.q  # Gamma/H in scaled units
     done = st.s >= s_end
+    last_check = st.s.clone()
     rec = {k: [] for k in ("chain", "s", "kind", "index", "x", "sticky")}
     rows = torch.arange(B)
     stress = p.criterion == "stress"
@@ -391,7 +401,7 @@ def simulate(p: ChainParams, s_end, *, stop_at_first_break: bool = False, ds_max
         stick = ch.valid & st.alive_v & (st.sig == 0)
         g = u_now - st.w
         inf = torch.full_like(g, float("inf"))
-        ds_slip = torch.where(stick & ch.slippy, _first_crossing(ch.ds, g, beta), inf)
+        ds_slip = torch.where(stick & ch.slippy, _first_crossing(ch.ds, g, beta, outward_only=True), inf)
         tol_rate = 1e-9 * (1 + beta.abs().amax(1, keepdim=True))
         unstick = (st.sig != 0) & (st.sig * beta < -tol_rate)
         ds_unst = torch.where(unstick, 0.0, inf)
@@ -402,11 +412,12 @@ def simulate(p: ChainParams, s_end, *, stop_at_first_break: bool = False, ds_max
             ds_v = torch.where(stick & torch.isfinite(ch.dv), _first_crossing(ch.dv, g, beta), inf)
         else:
             ds_h, ds_v = inf[:, 1:], inf
-        dh, jh = ds_h.min(1)
-        dv, jv = ds_v.min(1)
+        # amin/argmin rather than min(dim): the latter was measured 500x slower on this CPU build
+        dh, jh = ds_h.amin(1), ds_h.argmin(1)
+        dv, jv = ds_v.amin(1), ds_v.argmin(1)
         step = torch.stack([dh, dv, ds_slip.amin(1), ds_unst.amin(1), s_end - st.s], 1).amin(1)
-        if ds_max is not None:
-            step = step.clamp(max=ds_max)
+        if ds_max is not None:  # Griffith: never pass a due check
+            step = torch.minimum(step, (last_check + ds_max - st.s).clamp(min=0.0))
         step = torch.where(act, step.clamp(min=0.0), 0.0)
         tol = 1e-12 * (1 + st.s.abs())
         # advance every chain to its next event (slipping nodes carry w along)
@@ -421,10 +432,13 @@ def simulate(p: ChainParams, s_end, *, stop_at_first_break: bool = False, ds_max
         st.sig = torch.where(onset, torch.sign(st.u - st.w), torch.where(unst, 0.0, st.sig))
         record(onset, SLIP, None, ch.x_node)
         record(unst, STICK, None, ch.x_node)
-        if p.criterion == "griffith":
+        due = act & ((st.s >= last_check + ds_max - tol) | (st.s >= s_end - tol)) if ds_max else act
+        if p.criterion == "griffith" and bool(due.any()):
+            # the trial halving costs a return mapping: do it every ds_max in s, not at every slip event
+            last_check = torch.where(due, st.s, last_check)
             cid, centre, rel = ch.cell_release(st)
-            over = torch.where(act[:, None] & (rel >= g_thr[:, None]), rel - g_thr[:, None], -1.0)
-            best, cbest = over.max(1)
+            over = torch.where(due[:, None] & (rel >= g_thr[:, None]), rel - g_thr[:, None], -1.0)
+            best, cbest = over.amax(1), over.argmax(1)
             gb = act & (best >= 0)
             jh = torch.where(gb, centre[rows, cbest], jh)
             brk_h = gb
