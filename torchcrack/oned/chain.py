@@ -34,7 +34,8 @@ events only.  Shapes: B chains, M = max nodes; padding nodes are inert.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import contextlib
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -136,15 +137,20 @@ class ChainResult:
         m = (self.events["chain"] == b) & (self.events["kind"] == kind)
         return self.events["s"][m], self.events["x"][m], self.events["sticky"][m]
 
+    def _first_index(self, kind) -> torch.Tensor:
+        """(B,) index into the event record of each chain's first event of ``kind`` (-1 if none);
+        events of a chain are recorded in non-decreasing s."""
+        E = len(self.events["s"])
+        B = self.params.batch
+        idx = torch.where(self.events["kind"] == kind, torch.arange(E), E)
+        first = torch.full((B,), E, dtype=torch.int64).scatter_reduce_(0, self.events["chain"], idx, "amin")
+        return torch.where(first < E, first, -1)
+
     def first_event_s(self, kind) -> torch.Tensor:
         """(B,) s of the first event of ``kind`` (nan if none)."""
-        out = torch.full((self.params.batch,), float("nan"), dtype=_F)
-        ch, s, k = self.events["chain"], self.events["s"], self.events["kind"]
-        for b in range(self.params.batch):  # post-processing, not the hot path
-            m = (ch == b) & (k == kind)
-            if m.any():
-                out[b] = s[m][0]
-        return out
+        i = self._first_index(kind)
+        s = torch.cat([self.events["s"], torch.tensor([float("nan")], dtype=_F)])
+        return s[i]  # index -1 picks the nan
 
     def first_slip_s(self) -> torch.Tensor:
         """(B,) rate s at which the first bottom element slips (`slip contraction`)."""
@@ -152,24 +158,21 @@ class ChainResult:
 
     def first_break(self):
         """(s, x, sticky) of the first horizontal break of each chain, each (B,) (nan if none)."""
-        out = [torch.full((self.params.batch,), float("nan"), dtype=_F) for _ in range(3)]
-        for b in range(self.params.batch):
-            s, x, st = self._select(b, BREAK_H)
-            if len(s):
-                out[0][b], out[1][b], out[2][b] = s[0], x[0], st[0]
-        return tuple(out)
+        i = self._first_index(BREAK_H)
+        nan = torch.tensor([float("nan")], dtype=_F)
+        return tuple(torch.cat([self.events[k], nan])[i] for k in ("s", "x", "sticky"))
 
     def breaks(self, b: int):
         """(s, x) of every horizontal break of chain b, in order."""
         s, x, _ = self._select(b, BREAK_H)
         return s, x
 
-    def slip_front(self, b: int):
+    def slip_front(self, b: int, first_break_s: float | None = None):
         """Slip-onset record of chain b before its first break: (s, |x|) per newly slipping node.
         For a symmetric cell |x| is the edge of the sticky region x_s at that s (eq. `x_s`)."""
         s, x, _ = self._select(b, SLIP)
-        fb = self.first_break()[0][b]
-        keep = s <= fb if torch.isfinite(fb) else torch.ones_like(s, dtype=torch.bool)
+        fb = float(self.first_break()[0][b]) if first_break_s is None else first_break_s
+        keep = s <= fb if np.isfinite(fb) else torch.ones_like(s, dtype=torch.bool)
         return s[keep], x[keep].abs()
 
     def cell_half_sizes(self, b: int) -> torch.Tensor:
@@ -346,7 +349,26 @@ def _first_crossing(level, value, rate, outward_only=False):
     return torch.nan_to_num(ds.clamp(min=0.0), nan=float("inf"))
 
 
-def simulate(p: ChainParams, s_end, *, stop_at_first_break: bool = False, ds_max: float | None = None,
+@contextlib.contextmanager
+def single_thread():
+    """Run torch on one thread, restoring the setting after.  The chain's tensors are small
+    (B*M ~ 1e5) and intra-op threading only costs here: measured 0.75 ms vs 24 ms per
+    elementwise op on a loaded 2-core machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
+
+def simulate(p: ChainParams, s_end, **kwargs) -> "ChainResult":
+    """Drive the batch quasi-statically to s = s_end (see `_simulate`), on one torch thread."""
+    with single_thread():
+        return _simulate(p, s_end, **kwargs)
+
+
+def _simulate(p: ChainParams, s_end, *, stop_at_first_break: bool = False, ds_max: float | None = None,
              max_iterations: int = 200_000, state: ChainState | None = None) -> ChainResult:
     """Drive the batch quasi-statically from its state (default unloaded) to s = s_end.
 
@@ -457,5 +479,7 @@ def simulate(p: ChainParams, s_end, *, stop_at_first_break: bool = False, ds_max
 
 
 def release(p: ChainParams, st: ChainState):
-    """Per-cell energy release of halving at the centre (see `_Chain.cell_release`), for a given state."""
-    return _Chain(p).cell_release(st.clone())
+    """Per-cell energy release of halving at the centre (see `_Chain.cell_release`), for a given state.
+    Returns (cid, centre, release), each (B, M); release per H^2, nan where a cell has no centre."""
+    with single_thread():
+        return _Chain(p).cell_release(st.clone())
