@@ -165,8 +165,10 @@ def thickness_scaling(quick=False):
     halving.  Critical stress: s_b = 1, s_s = 0.2, s_end = 3.  Griffith: s_s = 0.05,
     s_Gamma = 0.8 / sqrt(H) (s_Gamma = sqrt(q Gamma/(k1 H))), s_end = 3.
     """
-    H = np.geomspace(1.0, 4.0, 4 if quick else 5)
-    nL = 4 if quick else 6
+    # quick does not shrink this study: 4 lengths per octave average the halving staircase too
+    # coarsely (measured Griffith exponent 0.597 instead of 0.633)
+    H = np.geomspace(1.0, 4.0, 5)
+    nL = 6
     out = {}
     for name, a, octave, kw in (
             ("stress", 0.1, 6.0, dict(s_b=SB, s_s=SS, s_bv=INF)),
@@ -221,7 +223,7 @@ def _figures(out_dir, tables, res_fix, res_slip, scal):
     # Fig. 4: slippery bottom
     fig = Figure(figsize=(6, 4.5))
     ax = fig.add_subplot()
-    qL = np.linspace(0.05, 12, 600)
+    qL = np.geomspace(0.02, 12, 600)
     ax.plot(T.slip_onset_rate(qL, SS) / SB, qL, "k--", label="start of slip, eq. (slip contraction)")
     s = np.linspace(SB * 1.0005, 6, 800)
     ax.plot(s / SB, T.first_break_size_slip(s, SB, SS), "k-", label="first break, eq. (crack contraction)")
@@ -229,7 +231,6 @@ def _figures(out_dir, tables, res_fix, res_slip, scal):
     on = [r for r in tables if r[0] == "slip_onset" and r[2] == 0.05]
     ax.plot([r[3] for r in on], [float(r[1].split(";")[0][3:]) for r in on], "^", mfc="none", color="C2",
             label="chain, start of slip")
-    fb = [r for r in tables if r[0] in ("first_break_slip", "sticky_region") and r[2] == 0.05]
     fbs = [r for r in tables if r[0] == "first_break_slip" and r[2] == 0.05]
     ax.plot([r[3] for r in fbs], [float(r[1].split(";")[0][3:]) for r in fbs], "o", mfc="none", color="C0",
             label="chain, first break")
@@ -243,13 +244,17 @@ def _figures(out_dir, tables, res_fix, res_slip, scal):
     # thickness scaling
     fig = Figure(figsize=(6, 4.5))
     ax = fig.add_subplot()
-    for name, mk, ref, lab in (("stress", "o", 1.0, "critical stress"), ("griffith", "s", 2 / 3, "Griffith with slip")):
+    for name, mk, ref, lab, col in (("stress", "o", 1.0, "critical stress", "C0"),
+                                    ("griffith", "s", 2 / 3, "Griffith with slip", "C3")):
         d = scal[name]
-        ax.loglog(d["H"], d["mean"], mk, label=f"{lab}: chain mean final half-size, slope {d['slope']:.3f}")
+        ax.loglog(d["H"], d["mean"], mk, color=col,
+                  label=f"{lab}: chain, mean final half-size (fit slope {d['slope']:.3f})")
         c = np.exp(np.polyval(np.polyfit(np.log(d["H"]), np.log(d["mean"]), 1), np.log(d["H"])))
-        ax.loglog(d["H"], c, "-", lw=0.8, color="gray")
-        ax.loglog(d["H"], d["critical"], ":", label=f"{lab}: largest surviving size (theory), slope {d['critical_slope']:.3f}")
-        ax.loglog(d["H"], d["mean"][0] * d["H"] ** ref, "--", lw=0.6, label=f"reference $H^{{{ref:.3g}}}$")
+        ax.loglog(d["H"], c, "-", lw=0.8, color=col)
+        ax.loglog(d["H"], d["critical"], ":", color=col,
+                  label=f"{lab}: theory, largest surviving half-size (slope {d['critical_slope']:.3f})")
+        ax.loglog(d["H"], d["mean"][0] * d["H"] ** ref, "--", lw=0.6, color="gray")
+    ax.plot([], [], "--", lw=0.6, color="gray", label=r"references $H^1$ and $H^{2/3}$")
     ax.set(xlabel="thickness H (units of a reference thickness)", ylabel="final half-size L (same units)",
            title="Final cell size against thickness")
     ax.legend(fontsize=6.5)
