@@ -4,6 +4,6 @@
 - `chain`: the batched, event-driven quasi-static spring chain of eq. `descrete 1d energy`.
 - `report`: `write_report(out_dir)`, the `torchcrack theory1d` figures and table.
 """
-from . import chain, theory  # noqa: F401
+from . import chain, report, theory  # noqa: F401
 
 __all__ = ["chain", "theory", "report"]

@@ -363,7 +363,13 @@ def single_thread():
 
 
 def simulate(p: ChainParams, s_end, **kwargs) -> "ChainResult":
-    """Drive the batch quasi-statically to s = s_end (see `_simulate`), on one torch thread."""
+    """Drive the batch quasi-statically from its state (default unloaded) to s = s_end, on one torch thread.
+
+    p: ChainParams (B chains); s_end: float or (B,) tensor.  Keywords: stop_at_first_break (freeze a chain
+    just after its first horizontal break), ds_max (largest step in s between Griffith checks; required
+    with criterion 'griffith'), max_iterations (raises RuntimeError beyond), state (start from a ChainState).
+    Returns a ChainResult: final ChainState and the event record.
+    """
     with single_thread():
         return _simulate(p, s_end, **kwargs)
 
