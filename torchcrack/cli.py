@@ -75,10 +75,18 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _summary(out, summary: dict) -> str:
+    """One line: scalars as they are, tables (dicts) by their largest value."""
+    def fmt(v):
+        if isinstance(v, dict):
+            return f"max {max(v.values()):.3g}" if v else "-"
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+    return f"{out}: " + ", ".join(f"{k} = {fmt(v)}" for k, v in summary.items())
+
+
 def _cmd_theory1d(args) -> int:
     from .oned.report import write_report
-    summary = write_report(args.out, quick=args.quick, progress=not args.quiet)
-    print(f"{args.out}: " + ", ".join(f"{k} = {v}" for k, v in summary.items()))
+    print(_summary(args.out, write_report(args.out, quick=args.quick, progress=not args.quiet)))
     return 0
 
 
@@ -86,8 +94,7 @@ def _cmd_bench(args) -> int:
     import importlib
     mod = importlib.import_module(f"torchcrack.bench.{args.which}")
     out = args.out or f"runs/bench-{args.which}"
-    summary = mod.run(out, quick=args.quick, progress=not args.quiet)
-    print(f"{out}: " + ", ".join(f"{k} = {v}" for k, v in summary.items()))
+    print(_summary(out, mod.run(out, quick=args.quick, progress=not args.quiet)))
     return 0
 
 
