@@ -67,10 +67,10 @@ def main() -> None:
     U = warm.state.U[0].reshape(-1).numpy()
     mu = torch.tensor([1.0], dtype=torch.float64)
     C_values = one.series["C"]
-    wts = op.weights(mu, torch.as_tensor(alive0)[:, None])
+    load = op.shrink_load(torch.as_tensor(alive0)[:, None])
 
     def rhs(C):
-        return op.rhs(torch.tensor([C], dtype=torch.float64), torch.as_tensor(W)[:, None], wts)[:, 0].numpy()
+        return op.rhs(torch.tensor([C], dtype=torch.float64), torch.as_tensor(W)[:, None], load)[:, 0].numpy()
 
     Minv = 1.0 / K.diagonal()
     M = spla.LinearOperator(K.shape, matvec=lambda x: Minv * x)

@@ -78,7 +78,7 @@ def _system(lat, B=3, seed=0):
     C = torch.tensor([0.5, 1.0, 2.0][:B], dtype=f64)
     W = torch.randn(op.n_unknowns, B, dtype=f64, generator=g) * 0.1
     wts = op.weights(mu, alive.T)
-    return op, mu, alive, wts, op.rhs(C, W, wts)
+    return op, mu, alive, wts, op.rhs(C, W, op.shrink_load(alive.T))
 
 
 @pytest.mark.parametrize("pc", ["jacobi", "factor", "none"])
@@ -134,7 +134,7 @@ def test_cg_float32_reaches_float32_tolerance(small_lattice):
     mu = torch.tensor([1.0], dtype=torch.float32)
     alive = torch.ones(1, op32.n_triangles, dtype=torch.bool)
     wts = op32.weights(mu, alive.T)
-    b = op32.rhs(torch.tensor([1.0]), torch.zeros(op32.n_unknowns, 1), wts)
+    b = op32.rhs(torch.tensor([1.0]), torch.zeros(op32.n_unknowns, 1), op32.shrink_load(alive.T))
     res = cg.solve(stiffness.Stiffness(op32, mu).bind(alive), b, precond=1 / op32.diagonal(wts), tol=1e-5)
     assert res.x.dtype == torch.float32 and bool(res.converged[0])
 

@@ -20,7 +20,7 @@ def test_free_edge_profile(mu):
     muT = torch.tensor([mu], dtype=f64)
     alive = torch.ones(1, op.n_triangles, dtype=torch.bool)
     wts = op.weights(muT, alive.T)
-    b = op.rhs(torch.tensor([C], dtype=f64), torch.zeros(op.n_unknowns, 1, dtype=f64), wts)
+    b = op.rhs(torch.tensor([C], dtype=f64), torch.zeros(op.n_unknowns, 1, dtype=f64), op.shrink_load(alive.T))
     res = cg.solve(stiffness.Stiffness(op, muT).bind(alive), b, precond=1 / op.diagonal(wts), tol=1e-10)
     assert res.converged.all()
     U = res.x[:, 0].reshape(-1, 2).numpy()

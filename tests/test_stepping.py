@@ -147,3 +147,26 @@ def test_resume_from_a_state_equals_one_run(lat):
     for k in ("C", "n_broken", "n_slip"):
         assert np.array_equal(rest.series[k], whole.series[k][tail]), k
     assert (rest.series["cg_iters"] <= 1).all()      # the factor was rebuilt for the cracked layers
+
+
+def test_incremental_load_and_factor_match_a_fresh_assembly(lat):
+    """The shrink load and the preconditioner are updated per removal; both must equal a rebuild."""
+    from torchcrack import operator, stepping
+    op = operator.build(lat)
+    layers = tc.Layers.of([1.0, 0.2], [0.01, 0.01], [0.5, 0.5])
+    alive = torch.ones(2, op.n_triangles, dtype=torch.bool)
+    relax = stepping._Relaxation(op, layers, tc.Settings(), alive)
+    g = torch.Generator().manual_seed(4)
+    for _ in range(40):
+        victim = torch.randint(op.n_triangles, (2,), generator=g)
+        remove = alive[torch.arange(2), victim]
+        alive = alive.clone()
+        alive[torch.arange(2)[remove], victim[remove]] = False
+        relax.update(torch.ones(2, dtype=torch.bool), torch.zeros(2, dtype=torch.int64), remove, victim, alive)
+    torch.testing.assert_close(relax.load, op.shrink_load(alive.T), rtol=1e-12, atol=1e-12)
+    R = torch.randn(op.n_unknowns, 2, dtype=torch.float64, generator=g)
+    Z = relax.factor(R, torch.arange(2))
+    for b in range(2):
+        K = op.dense(float(layers.mu[b]), alive[b].numpy())
+        torch.testing.assert_close(K @ Z[:, b], R[:, b], rtol=1e-9, atol=1e-9)
+    assert relax.factor.refreshes >= 2          # 40 breaks > max_rank = 32: refactored once each

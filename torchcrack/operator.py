@@ -10,7 +10,7 @@ operator S maps a displacement column to the modes, row ``r*M + m`` for mode r o
 triangle m, shape (3M, 2N). The elastic energy of a layer is then
     E~ = 1/2 X^T K X - f^T X + const,
     K = S^T diag(w) S + diag(k2 V (x) 1_2),   w = T_m alive_m [kappa, mu, mu],
-    f = -S_a^T (kappa C T alive) + k2 V W,
+    f = k2 V W - C g,   g = S_a^T (kappa T alive),
 so per-layer mu and broken triangles are per-layer weights ``w (3M, B)`` on one shared
 S, never a per-layer copy of the lattice (products with K itself: :mod:`torchcrack.stiffness`). S is assembled once as a COO tensor; products
 run on its CSR form (torch's COO product on CPU is about 70x slower, MEASUREMENTS.md).
@@ -83,12 +83,16 @@ class StrainOperator:
         """diag K per column, (2N, B), for the Jacobi preconditioner."""
         return spmm(self.S2t, w) + self.spring
 
-    def rhs(self, C: torch.Tensor, W: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-        """f = -S_a^T (kappa C T alive) + k2 V W. C: (B,), W: (2N, B), w: (3M, B) -> (2N, B)."""
+    def shrink_load(self, alive: torch.Tensor) -> torch.Tensor:
+        """g = S_a^T (kappa T alive), the load per unit C: f = k2 V W - C g. alive (M, B) -> (2N, B)."""
         M = self.n_triangles
-        load = torch.zeros_like(w)
-        load[:M] = w[:M] * C[None, :]               # w[:M] = kappa T alive
-        return self.spring * W - spmm(self.St, load)
+        load = torch.zeros(3 * M, alive.shape[1], dtype=self.tri_area.dtype)
+        load[:M] = KAPPA * self.tri_area[:, None] * alive.to(load.dtype)
+        return spmm(self.St, load)
+
+    def rhs(self, C: torch.Tensor, W: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+        """f = k2 V W - C g. C: (B,), W: (2N, B), g: (2N, B) from :meth:`shrink_load` -> (2N, B)."""
+        return self.spring * W - C[None, :] * g
 
     def dense(self, mu: float, alive: np.ndarray | None = None) -> torch.Tensor:
         """Dense K of one layer (2N, 2N), for tests and small problems."""

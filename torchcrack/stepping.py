@@ -28,7 +28,7 @@ import torch
 
 from . import breaking, cg, energy, precond, relaxation, slip
 from .lattice import Lattice
-from .operator import StrainOperator, build
+from .operator import KAPPA, StrainOperator, build
 from .state import Layers, State
 from .stiffness import Stiffness
 from .warnings import TorchcrackWarning
@@ -340,6 +340,7 @@ class _Relaxation:
     def __init__(self, op: StrainOperator, layers: Layers, settings: Settings, alive: torch.Tensor):
         self.op, self.layers, self.settings = op, layers, settings
         self.stiff = Stiffness(op, layers.mu)
+        self.load = op.shrink_load(alive.T)       # kept current by update()
         self.factor = None
         if settings.preconditioner == "factor":
             self.factor = precond.FactorPreconditioner(op, layers.mu)
@@ -350,9 +351,8 @@ class _Relaxation:
 
     def solve(self, st: State, C: torch.Tensor, W: torch.Tensor, x0: torch.Tensor, active: torch.Tensor):
         op, s = self.op, self.settings
-        wts = op.weights(self.layers.mu, st.alive.T)
-        rhs = op.rhs(C, _columns(W), wts)
-        P = self.factor if self.factor is not None else 1.0 / op.diagonal(wts)
+        rhs = op.rhs(C, _columns(W), self.load)
+        P = self.factor if self.factor is not None else 1.0 / op.diagonal(op.weights(self.layers.mu, st.alive.T))
         return cg.solve(self.stiff.bind(st.alive), rhs, _columns(x0), precond=P, tol=s.cg_tol,
                         max_iter=s.cg_max_iter, active=active, rule=s.cg_rule)
 
@@ -382,16 +382,22 @@ class _Relaxation:
 
     def update(self, accept: torch.Tensor, iterations: torch.Tensor, remove: torch.Tensor,
                victim: torch.Tensor, alive: torch.Tensor) -> None:
-        """Keep the factors equal to each layer's K after the removals; alive (B, M) is after them.
+        """Keep the shrink load and the factors equal to each layer's after the removals (alive: after them).
 
         A layer whose accepted solve still needed many iterations (rounding piling up in
         the low-rank update) is refactored as a safeguard.
         """
-        if self.factor is None:
-            return
         if remove.any():
             rows = torch.nonzero(remove).flatten()
-            self.factor.broke(rows, victim[rows], alive)
+            m = victim[rows]
+            # the removed triangles no longer load their vertices: g -= kappa T_m (row a of G_m)
+            contrib = KAPPA * self.op.tri_area[m][:, None] * self.op.tri_coef[m, 0]      # (R, 6)
+            self.load.index_put_((self.op.tri_dofs[m], rows[:, None].expand(-1, 6)), -contrib,
+                                 accumulate=True)
+            if self.factor is not None:
+                self.factor.broke(rows, m, alive)
+        if self.factor is None:
+            return
         stale = accept & (iterations > self.settings.refactor_iters)
         if stale.any():
             self.factor.refresh(torch.nonzero(stale).flatten(), alive)
