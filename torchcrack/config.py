@@ -49,21 +49,9 @@ class ModelConfig:
 
 
 @dataclass(frozen=True)
-class RunConfig:
-    C_end: float = 10.0
-    dt_max: float = 1e-3
-    dt_min: float = 1e-6
-    dt_growth: float = 2.0
-    cg_tol: float = 1e-6
-    cg_max_iter: int = 5000
-    integrator: str = "euler"
-    dtype: str = "float64"
-    preconditioner: str = "factor"
-    refactor_iters: int = 20
-    cg_rule: str = "rhs"
-    locate: str = "bisection"
-    slip_iters: int = 0
-    snapshots: tuple[float, ...] = ()
+class RunConfig(Settings):
+    """The ``[run]`` table: the numerical :class:`~torchcrack.Settings` plus output keys."""
+
     name: str = "run"
     images: bool = True
     threads: int = 1
