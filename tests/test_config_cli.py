@@ -161,3 +161,16 @@ def test_seed_sweep_writes_one_lattice_per_seed(tmp_path):
     assert not np.array_equal(a["points"], b["points"])
     assert np.array_equal(np.load(out / "lattice.npz")["points"], a["points"])
     assert [r["seed"] for r in csv.DictReader(open(out / "members.csv"))] == ["0", "1"]
+
+
+def test_workers_give_the_same_run_as_one_process(tmp_path):
+    p = write(tmp_path, TINY.replace("C_end = 1.3", "C_end = 1.1").replace("[0.5, 1.3]", "[0.5, 1.1]"))
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert main(["run", str(p), "--out", str(one), "--quiet"]) == 0
+    assert main(["run", str(p), "--out", str(two), "--quiet", "--set", "run.workers=2"]) == 0
+    assert (one / "series.csv").read_text() == (two / "series.csv").read_text()
+    assert (one / "members.csv").read_text() == (two / "members.csv").read_text()
+    assert not list(two.glob("series.part*"))
+    for m in ("m000", "m001"):
+        a, b = np.load(one / "snapshots" / f"{m}.npz"), np.load(two / "snapshots" / f"{m}.npz")
+        assert all(np.array_equal(a[k], b[k]) for k in a)

@@ -17,24 +17,15 @@ from typing import Callable
 
 import torch
 
+from .reduction import rowsum
+
 
 RULES = ("rhs", "initial")
-_BLOCK = 1024
 
 
 def coldot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Per-column dot products of (n, k) blocks -> (k,), summed in an order fixed by n alone.
-
-    torch's reductions along dim 0 change their summation order with the number of
-    columns; summing each column in contiguous blocks of fixed length (then the block
-    sums, then the remainder) keeps every column's rounding the same whatever its batch
-    mates, so a layer's CG is bit-for-bit the same in any batch.
-    """
-    n, k = a.shape
-    p = (a * b).T.contiguous()
-    full = n - n % _BLOCK
-    out = p[:, :full].reshape(k, -1, _BLOCK).sum(-1).sum(-1)
-    return out + p[:, full:].sum(-1) if full < n else out
+    """Per-column dot products of (n, k) blocks -> (k,), batch-invariant (:mod:`torchcrack.reduction`)."""
+    return rowsum((a * b).T)
 
 
 def colnorm(a: torch.Tensor) -> torch.Tensor:

@@ -4,7 +4,7 @@ Tables and keys (defaults in the dataclasses below, units in SPEC §1):
   [lattice] kind, n, L, jitter, seed, site_area, hull_quality
   [model]   mu, tau, Cs              (Cs = inf: sticky bottom)
   [run]     C_end, dt_max, dt_min, dt_growth, cg_tol, cg_max_iter, integrator, dtype,
-            preconditioner, refactor_iters, cg_rule, locate, slip_iters, snapshots, name, images, threads
+            preconditioner, refactor_iters, cg_rule, locate, slip_iters, snapshots, name, images, threads, workers
   [sweep]   mu, tau, Cs, seed: lists; their cartesian product is the batch (a key
             left out takes the single value of [model] / [lattice])
 Unknown tables or keys, wrong types and values out of range raise :class:`ConfigError`
@@ -55,6 +55,7 @@ class RunConfig(Settings):
     name: str = "run"
     images: bool = True
     threads: int = 1
+    workers: int = 1
 
     def settings(self) -> Settings:
         """The numerical settings handed to :func:`torchcrack.simulate`."""
@@ -165,6 +166,7 @@ def validate(cfg: Config) -> Config:
         need(0 < s <= ru.C_end, "[run] snapshots", f"values in (0, C_end = {ru.C_end:g}]", s)
     need(bool(ru.name) and all(c.isalnum() or c in "-_." for c in ru.name), "[run] name",
          "a non-empty name of letters, digits, '-', '_' or '.'", ru.name)
+    need(ru.workers >= 1, "[run] workers", "an integer >= 1", ru.workers)
     need(ru.threads >= 0, "[run] threads", "an integer >= 0 (0: torch's default)", ru.threads)
     return cfg
 

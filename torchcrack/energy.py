@@ -4,6 +4,7 @@ from __future__ import annotations
 import torch
 
 from .operator import K2, KAPPA, StrainOperator
+from .reduction import rowsum
 
 
 def e1(modes: torch.Tensor, C: torch.Tensor, mu: torch.Tensor) -> torch.Tensor:
@@ -28,5 +29,4 @@ def e2(u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 def total(op: StrainOperator, e1_tri: torch.Tensor, alive: torch.Tensor,
           u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """Total energy E = sum' T_m e1_m + sum V_n e2_n (eq. `2d discrete elastic energy`). -> (B,)."""
-    elastic = (e1_tri * alive * op.tri_area).sum(-1)
-    return elastic + (e2(u, w) * op.site_area).sum(-1)
+    return rowsum(e1_tri * alive * op.tri_area) + rowsum(e2(u, w) * op.site_area)

@@ -8,7 +8,8 @@ Layout of a run directory (written as the run goes; every file but series.csv at
                          (with a sweep over seeds, one lattice_seed{S}.npz per seed as well)
   members.csv            member, mu, tau, Cs, seed, status, first_break_C, n_broken_final
   series.csv             member, step, C, dt, energy, n_broken, n_slip, cg_iters, rejected
-                         (appended in chunks, so an interrupted run keeps its finished steps)
+                         (appended in chunks, so an interrupted run keeps its finished steps;
+                         with workers > 1 to series.part<k>.csv; sorted by (member, step) at the end)
   snapshots/m{member:03d}.npz   C (S,), broken (S,M), e1 (S,M), slipping (S,N), u (S,N,2), w (S,N,2)
   images/m{member:03d}_C{C:07.3f}.png   each snapshot drawn as in the paper's Fig. 7
 """
@@ -108,11 +109,75 @@ def default_out(cfg: config_mod.Config, root: str | Path = "runs") -> Path:
     return Path(root) / f"{cfg.run.name}_{datetime.now(timezone.utc):%Y%m%d-%H%M%S}"
 
 
+def _chunks(members: list[dict], workers: int) -> list[tuple[int, list[dict]]]:
+    """(seed, members) batches: one per seed, each split into up to ``workers`` parts."""
+    out = []
+    for seed in dict.fromkeys(m["seed"] for m in members):
+        group = [m for m in members if m["seed"] == seed]
+        parts = min(workers, len(group))
+        size = -(-len(group) // parts)
+        out += [(seed, group[i:i + size]) for i in range(0, len(group), size)]
+    return out
+
+
+def _run_chunk(cfg: config_mod.Config, seed: int, group: list[dict], out: Path, series_path: Path,
+               report: Callable | None = None) -> dict[int, dict]:
+    """One batched simulate() of the layers ``group`` (one seed); rows appended to series_path."""
+    lat = _lattice_of(cfg, seed)
+    settings = cfg.run.settings()
+    layers = Layers.of([m["mu"] for m in group], [m["tau"] for m in group], [m["Cs"] for m in group],
+                       dtype=settings.torch_dtype)
+    with open(series_path, "a", newline="") as f:
+        rec = RunRecorder(out, lat, group, cfg.run.images, f)
+        try:
+            res = simulate(lat, layers, settings, recorder=rec, progress=report)
+        finally:
+            rec.flush()                       # keep every finished step, also on an interrupt
+    return {m["member"]: dict(status=res.status[i], first_break_C=float(res.first_break_C[i]),
+                              n_broken_final=int(res.n_broken[i])) for i, m in enumerate(group)}
+
+
+def _chunk_worker(cfg, seed, group, out, series_path, queue, index):
+    """Process-pool entry: run one chunk, posting (index, sum of C, broken, done) to ``queue``."""
+    torch.set_num_threads(cfg.run.threads or torch.get_num_threads())
+    n_targets = len(cfg.run.settings().targets())
+    last = [0.0]
+
+    def report(st):
+        if time.monotonic() - last[0] > 0.5:
+            last[0] = time.monotonic()
+            queue.put((index, float(st.C.sum()), int(st.n_broken.sum()), int((st.next_target >= n_targets).sum())))
+
+    result = _run_chunk(cfg, seed, group, Path(out), Path(series_path), report)
+    queue.put((index, cfg.run.C_end * len(group), sum(r["n_broken_final"] for r in result.values()), len(group)))
+    return result
+
+
+def _merge_series(parts: list[Path], target: Path) -> None:
+    """Write the rows of ``parts`` (target itself may be one) to target, sorted by (member, step)."""
+    rows = []
+    for p in parts:
+        with open(p, newline="") as f:
+            rows += [r for r in csv.reader(f) if r and r[0] != SERIES_COLUMNS[0]]
+    rows.sort(key=lambda r: (int(r[0]), int(r[1])))
+    with atomic.replace(target, "w") as f:
+        w = csv.writer(f)
+        w.writerow(SERIES_COLUMNS)
+        w.writerows(rows)
+    for p in parts:
+        if p != target:
+            p.unlink()
+
+
 def run(cfg: config_mod.Config, out: str | Path | None = None, *,
         progress: Callable[[dict], None] | None = None) -> Path:
     """Run every member of ``cfg`` and write the run directory; return its path.
 
-    Layers are grouped by lattice seed; each group is one batched :func:`simulate`.
+    Layers are grouped by lattice seed; each group is one batched :func:`simulate`. With
+    ``[run] workers`` > 1 the groups (split further so that every worker has work) run in
+    that many processes; each appends to its own ``series.part<k>.csv``, merged into
+    ``series.csv`` at the end (an interrupted run keeps the parts). A layer's results do
+    not depend on how the layers were grouped.
     ``progress`` is called with ``{"C": mean C reached, "C_end", "broken": total
     broken triangles, "done": finished layers, "layers"}`` as the run goes.
     Raises FileExistsError if ``out`` exists and is not empty. If the run fails or is
@@ -136,38 +201,35 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
     _write_manifest(out, manifest)
     t0 = time.perf_counter()
     results: dict[int, dict] = {}
-    rec = None
-    series_file = open(out / "series.csv", "w", newline="")
+    chunks = _chunks(members, max(1, cfg.run.workers))
+    status: dict[int, tuple] = {}            # chunk -> (sum of C, broken, done layers)
+
+    def tell(index, C_sum, broken, done):
+        status[index] = (C_sum, broken, done)
+        if progress is not None:
+            progress(dict(C=sum(v[0] for v in status.values()) / len(members), C_end=cfg.run.C_end,
+                          broken=sum(v[1] for v in status.values()),
+                          done=sum(v[2] for v in status.values()), layers=len(members)))
+
     try:
-        csv.writer(series_file).writerow(SERIES_COLUMNS)
         seeds = list(dict.fromkeys(m["seed"] for m in members))
-        settings = cfg.run.settings()
-        done_layers = 0
         for k, seed in enumerate(seeds):
             lat = _lattice_of(cfg, seed)
             if k == 0:
                 _save_lattice(out / "lattice.npz", lat)
             if len(seeds) > 1:
                 _save_lattice(out / f"lattice_seed{seed}.npz", lat)
-            group = [m for m in members if m["seed"] == seed]
-            layers = Layers.of([m["mu"] for m in group], [m["tau"] for m in group],
-                               [m["Cs"] for m in group], dtype=settings.torch_dtype)
-            rec = RunRecorder(out, lat, group, cfg.run.images, series_file)
-
-            def report(st, _done=done_layers, _n=len(group)):
-                if progress is not None:
-                    progress(dict(C=float(st.C.mean()) * _n / len(members)
-                                  + cfg.run.C_end * _done / len(members),
-                                  C_end=cfg.run.C_end, broken=int(st.n_broken.sum()),
-                                  done=_done + int((st.next_target >= len(settings.targets())).sum()),
-                                  layers=len(members)))
-
-            res = simulate(lat, layers, settings, recorder=rec, progress=report)
-            rec.flush()
-            for i, m in enumerate(group):
-                results[m["member"]] = dict(status=res.status[i], first_break_C=float(res.first_break_C[i]),
-                                            n_broken_final=int(res.n_broken[i]))
-            done_layers += len(group)
+        if len(chunks) == 1 or cfg.run.workers <= 1:
+            with open(out / "series.csv", "w", newline="") as f:
+                csv.writer(f).writerow(SERIES_COLUMNS)
+            n_targets = len(cfg.run.settings().targets())
+            for index, (seed, group) in enumerate(chunks):
+                report = lambda st, i=index: tell(i, float(st.C.sum()), int(st.n_broken.sum()),
+                                                  int((st.next_target >= n_targets).sum()))
+                results.update(_run_chunk(cfg, seed, group, out, out / "series.csv", report))
+            _merge_series([out / "series.csv"], out / "series.csv")
+        else:
+            results.update(_run_pool(cfg, chunks, out, tell))
         with atomic.replace(out / "members.csv") as f:
             w = csv.writer(f)
             w.writerow(["member", "mu", "tau", "Cs", "seed", "status", "first_break_C", "n_broken_final"])
@@ -179,12 +241,31 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
         manifest.update(status="complete" if not failed else "failed",
                         error=None if not failed else f"members {failed} failed: {results[failed[0]]['status']}")
     except BaseException as e:
-        if rec is not None:
-            rec.flush()                          # keep every finished step
         manifest.update(status="failed", error=f"{type(e).__name__}: {e}")
         raise
     finally:
-        series_file.close()
         manifest.update(end=_now(), wall_seconds=round(time.perf_counter() - t0, 3))
         _write_manifest(out, manifest)
     return out
+
+
+def _run_pool(cfg: config_mod.Config, chunks, out: Path, tell) -> dict[int, dict]:
+    """Run the chunks in ``cfg.run.workers`` spawned processes; merge their series files."""
+    import multiprocessing as mp
+    ctx = mp.get_context("spawn")            # fork after torch/OpenMP start-up is unsafe
+    parts = [out / f"series.part{k}.csv" for k in range(len(chunks))]
+    results: dict[int, dict] = {}
+    with ctx.Manager() as manager, ctx.Pool(min(cfg.run.workers, len(chunks))) as pool:
+        queue = manager.Queue()
+        jobs = [pool.apply_async(_chunk_worker, (cfg, seed, group, str(out), str(parts[k]), queue, k))
+                for k, (seed, group) in enumerate(chunks)]
+        while True:
+            while not queue.empty():
+                tell(*queue.get())
+            if all(j.ready() for j in jobs):
+                break
+            time.sleep(0.2)
+        for j in jobs:
+            results.update(j.get())
+    _merge_series([p for p in parts if p.exists()], out / "series.csv")
+    return results
