@@ -1,0 +1,10 @@
+"""Benchmarks of the numerical settings: ``torchcrack bench accuracy|speed``.
+
+- :mod:`torchcrack.bench.accuracy`: each knob of :class:`torchcrack.Settings` (and the
+  lattice knobs n, site_area) against a tightly converged reference run: cost and error.
+- :mod:`torchcrack.bench.speed`: time per accepted layer-step against batch size and
+  lattice size, beside scipy baselines one layer at a time.
+
+Each module provides ``run(out_dir, *, quick=False, progress=True) -> dict`` (a small
+summary; the CLI prints it) and writes its tables atomically into ``out_dir``.
+"""
