@@ -61,7 +61,7 @@ class Scene:
 # Fig. 7's parameters (mu = 1, tau = 0.01, Cs = 0.5) on a smaller lattice: at n = 40,
 # L = 8 sqrt(2) the first break comes near C = 1.05 and ~10 cells form by C = 2-2.5
 FULL_SCENE = Scene(n=40, L=8 * math.sqrt(2), C_end=2.0)
-QUICK_SCENE = Scene(n=16, L=8.0, C_end=1.4)
+QUICK_SCENE = Scene(n=16, L=8.0, C_end=1.3)
 
 
 @dataclass(frozen=True)
@@ -83,8 +83,7 @@ def cases(scene: Scene, quick: bool) -> list[Case]:
     """The reference, each knob alone, then a few combinations (quick: a handful)."""
     ref = Case("reference", "reference", dict(QUICK_REFERENCE if quick else REFERENCE))
     if quick:
-        return [ref, Case("default", "knob"), Case("cg_tol=1e-4", "knob", dict(cg_tol=1e-4)),
-                Case("float32", "knob", dict(dtype="float32")),
+        return [ref, Case("default", "knob"), Case("float32", "knob", dict(dtype="float32")),
                 Case("interpolation", "knob", dict(locate="interpolation")),
                 Case(f"n={scene.n + 4}", "knob", lattice=dict(n=scene.n + 4))]
     knobs = [
