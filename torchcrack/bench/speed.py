@@ -14,7 +14,8 @@ Methods per (n, B), per layer and accepted step (rejected trials included in the
 - ``scipy CG (Jacobi, warm)`` and ``scipy splu (reused)``: the systems of layer 0's window,
   replayed one at a time: the K, right-hand side and initial guess of each accepted
   trial, ``scipy.sparse.linalg.cg`` with rtol = cg_tol warm-started from the previous U,
-  or one ``splu`` factor per K (refactored when a triangle breaks), times solves per step.
+  or one ``splu`` factor per K (refactored when a triangle breaks; the factor of the
+  window's first K is made before the timer), times solves per step.
   CHOLMOD (scikit-sparse) is used too when ``sksparse`` imports.
 Timed: the loop of ``simulate`` (``Result.wall_seconds``: setup of operator and factors
 excluded, it is paid once per run) and, for the baselines, solves and factorizations.
@@ -197,8 +198,10 @@ def scipy_baselines(op, st: State, p: Plan) -> list[tuple[str, dict]]:
     except ImportError:
         pass
     for name, factor in solvers:
+        # the window's first K was factored before it (once per run, amortized over ~1000 calm
+        # steps); only the refactorizations after breaks are charged to the window
+        made = {keys[0]: factor(Ks[keys[0]])}
         t = time.perf_counter()
-        made = {}
         for b, key in zip(rhs, keys):
             if key not in made:
                 made[key] = factor(Ks[key])
@@ -355,7 +358,7 @@ def _markdown(p: Plan, rows, traffic, bandwidth, total, quick) -> str:
              f"spread by +-{SPREAD * 50:.0f} % to desynchronize. 'one at a time' runs up to {SAMPLE} of the batch's "
              f"layers (evenly spread), each alone. scipy rows replay layer 0's first {p.replay_steps} accepted "
              f"systems of the same window one at a time (K, rhs and warm start of each trial; K assembly untimed), "
-             f"scaled by torchcrack's solves per accepted step; splu factors once per distinct K (refactored after a "
+             f"scaled by torchcrack's solves per accepted step; splu factors once per distinct K (the first before the timer; refactored after each "
              f"break). {chol} Times: the simulate loop (setup excluded) and the scipy solves/factorizations. "
              f"The machine is shared: read ratios, not absolutes.", "",
              "## Per layer and accepted step", ""]
