@@ -61,6 +61,8 @@ def test_accuracy_pareto_front_is_non_dominated(acc):
     e = np.array([_num(r[accuracy.ERROR_KEY]) for r in rows])
     front = np.array([r["pareto"] == "True" for r in rows])
     assert front.any()
+    assert not front[~np.isfinite(e)].any()       # cases without the error (other lattice) are off it
+    t, e, front = t[np.isfinite(e)], e[np.isfinite(e)], front[np.isfinite(e)]
     for i in np.nonzero(front)[0]:
         assert not ((t <= t[i]) & (e <= e[i]) & ((t < t[i]) | (e < e[i]))).any()
     for i in np.nonzero(~front)[0]:   # everything off the front is dominated by something

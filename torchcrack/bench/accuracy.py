@@ -39,10 +39,13 @@ REFERENCE = dict(cg_tol=1e-10, dt_max=1e-4, locate="interpolation", slip_iters=2
 # the quick mode is a smoke test: a looser reference step keeps it well under a minute
 QUICK_REFERENCE = dict(REFERENCE, dt_max=5e-4)
 MIN_CELL = 5            # triangles; smaller components are crumbs, not cells
-ERROR_KEY = "nbroken_l1"  # the scalar error of the plot, the Pareto front and the presets
+# the scalar error of the Pareto front and the presets: the final pattern's mismatch. The
+# statistics (n_broken L1, cells) barely separate the settings, while the pattern does:
+# which triangle breaks first is decided by the knobs, and the rest follows from it
+ERROR_KEY = "one_minus_iou"
 COLUMNS = ["case", "group", "overrides", "status", "wall_s", "steps", "solves", "cg_iters_mean",
            "n_triangles", "first_break_C", "n_broken", "n_cells", "first_break_err", "nbroken_l1",
-           "iou", "energy_rel_l1", "cells_diff", "pareto"]
+           "iou", "one_minus_iou", "energy_rel_l1", "cells_diff", "pareto"]
 
 
 @dataclass(frozen=True)
@@ -176,6 +179,7 @@ def compare(a: Outcome, ref: Outcome, C_end: float, same_lattice: bool) -> dict:
         first_break_err=abs(a.first_break - ref.first_break),   # nan when either never broke
         nbroken_l1=step_l1(a.C, a.n_broken / a.n_triangles, ref.C, ref.n_broken / ref.n_triangles, C_end),
         iou=iou(a.broken, ref.broken) if same_lattice else math.nan,
+        one_minus_iou=1 - iou(a.broken, ref.broken) if same_lattice else math.nan,
         energy_rel_l1=energy_rel_l1(a, ref, C_end),
         cells_diff=a.n_cells - ref.n_cells)
 
@@ -194,21 +198,20 @@ def pareto(cost: np.ndarray, error: np.ndarray) -> np.ndarray:
 def presets(rows: list[dict]) -> dict[str, dict]:
     """Pick the presets from the measured rows (same-lattice, completed, non-reference cases).
 
-    - ``default``: the fastest case whose error is at most the current default's;
-    - ``fast``: the fastest case whose error is at most max(2x the chosen default's, 1e-3)
-      (the floor keeps a tiny default error from forcing "fast" to be as accurate);
+    - ``default``: the fastest case whose error is at most the current default's (so it
+      is never worse than today's default, and cheaper or more accurate);
+    - ``fast``: the fastest case whose error is at most twice the chosen default's;
     - ``accurate``: the most accurate case that costs at most 4x the chosen default.
     Errors are ``ERROR_KEY``; ties in error go to the cheaper case.
     """
     pool = [r for r in rows if r["group"] != "reference" and r["status"] == "complete"
-            and "n=" not in r["case"] and math.isfinite(r[ERROR_KEY])]
+            and math.isfinite(r[ERROR_KEY])]
     base = next((r for r in pool if r["case"] == "default"), None)
     if base is None:
         return {}
     by_cost = sorted(pool, key=lambda r: r["wall_s"])
     default = next(r for r in by_cost if r[ERROR_KEY] <= base[ERROR_KEY])
-    floor = max(2 * default[ERROR_KEY], 1e-3)
-    fast = next(r for r in by_cost if r[ERROR_KEY] <= floor)
+    fast = next(r for r in by_cost if r[ERROR_KEY] <= 2 * default[ERROR_KEY])
     affordable = [r for r in pool if r["wall_s"] <= 4 * default["wall_s"]]
     accurate = min(affordable, key=lambda r: (r[ERROR_KEY], r["wall_s"]))
     return dict(fast=fast, default=default, accurate=accurate)
@@ -220,7 +223,7 @@ def _plot(path: Path, rows: list[dict], title: str) -> None:
 
     fig = Figure(figsize=(11, 4.6))
     FigureCanvasAgg(fig)
-    panels = [(ERROR_KEY, "n_broken L1 error (broken fraction x C)"), ("one_minus_iou", "1 - IoU of final broken mask")]
+    panels = [("one_minus_iou", "1 - IoU of the final broken mask"), ("nbroken_l1", "n_broken L1 error (broken fraction x C)")]
     for k, (key, label) in enumerate(panels):
         ax = fig.add_subplot(1, 2, k + 1)
         pts = [r for r in rows if r["group"] != "reference" and r["status"] == "complete"
@@ -270,23 +273,29 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True) -> d
                          wall_s=o.wall, steps=len(o.C), solves=o.solves,
                          cg_iters_mean=float(o.cg_iters.mean()) if len(o.cg_iters) else math.nan,
                          n_triangles=o.n_triangles, first_break_C=o.first_break, n_broken=int(o.broken.sum()),
-                         n_cells=o.n_cells, one_minus_iou=1 - err["iou"], **err))
+                         n_cells=o.n_cells, **err))
         say(f"[{i + 1}/{len(todo)}] {case.name}: {o.wall:.1f} s, {o.status}, first break {o.first_break:.4g}, "
-            f"broken {int(o.broken.sum())}, {ERROR_KEY} {err[ERROR_KEY]:.3g}, iou {err['iou']:.3g}")
+            f"broken {int(o.broken.sum())}, n_broken L1 {err['nbroken_l1']:.3g}, IoU {err['iou']:.3g}")
+    total = time.perf_counter() - t_all
+    chosen = write(out, scene, rows, quick, total)
+    return dict(cases=len(rows), seconds=round(total, 1), reference_s=round(rows[0]["wall_s"], 1),
+                default_s=round(next(r["wall_s"] for r in rows if r["case"] == "default"), 2),
+                **{f"preset_{k}": v["case"] for k, v in chosen.items()},
+                files="accuracy.csv accuracy.md accuracy.png")
+
+
+def write(out: Path, scene: Scene, rows: list[dict], quick: bool, total: float) -> dict:
+    """Mark the Pareto front, choose the presets, write accuracy.csv/.md/.png; return the presets."""
     front = pareto([r["wall_s"] for r in rows], [r[ERROR_KEY] if r["group"] != "reference" else math.nan
                                                   for r in rows])
     for r, f in zip(rows, front):
         r["pareto"] = bool(f)
     chosen = presets(rows)
-    total = time.perf_counter() - t_all
     report.write_csv(out / "accuracy.csv", rows, COLUMNS)
     report.write_text(out / "accuracy.md", _markdown(scene, rows, chosen, quick, total))
     _plot(out / "accuracy.png", rows, f"Cost vs error, n = {scene.n}, L = {scene.L:.3g}, C_end = {scene.C_end:g}, "
           f"mu = {scene.mu}, tau = {scene.tau}, Cs = {scene.Cs}, seed {scene.seed}")
-    return dict(cases=len(rows), seconds=round(total, 1), reference_s=round(rows[0]["wall_s"], 1),
-                default_s=round(next(r["wall_s"] for r in rows if r["case"] == "default"), 2),
-                **{f"preset_{k}": v["case"] for k, v in chosen.items()},
-                files="accuracy.csv accuracy.md accuracy.png")
+    return chosen
 
 
 def _markdown(scene: Scene, rows: list[dict], chosen: dict, quick: bool, total: float) -> str:
@@ -301,7 +310,7 @@ def _markdown(scene: Scene, rows: list[dict], chosen: dict, quick: bool, total: 
              f"Errors against the reference: first-break C (abs), n_broken L1 = integral over [0, C_end] of "
              f"|n/M - n_ref/M_ref| dC, IoU of the final broken masks (empty across lattices), energy relative "
              f"L1 over C, crack cells (>= {MIN_CELL} triangles) minus the reference's. Wall time includes setup "
-             f"(operator, factorization). Pareto: not dominated in (wall time, {ERROR_KEY}). One seed: the errors "
+             f"(operator, factorization). Pareto: not dominated in (wall time, {ERROR_KEY} = 1 - IoU). One seed: the errors "
              f"of a chaotic pattern are single samples, not averages.", ""]
     lines += report.md_table(rows, [("case", "case"), ("overrides", "overrides"), ("status", "status"),
                                     ("wall_s", "wall s"), ("steps", "steps"), ("solves", "solves"),
@@ -312,12 +321,13 @@ def _markdown(scene: Scene, rows: list[dict], chosen: dict, quick: bool, total: 
                                     ("cells_diff", "d cells"), ("pareto", "Pareto")])
     lines += ["", "## Proposed presets", "",
               "Chosen by rule from the table above (same lattice, completed cases; see `presets()` in "
-              "torchcrack/bench/accuracy.py): default = fastest case with error <= the current default's; "
-              "fast = fastest with error <= max(2x that, 1e-3); accurate = most accurate costing <= 4x default.", ""]
+              f"torchcrack/bench/accuracy.py), error = {ERROR_KEY}: default = fastest case with error <= the current "
+              "default's; fast = fastest with error <= 2x that; accurate = most accurate costing <= 4x default. "
+              "Wall times on a shared machine vary by tens of percent.", ""]
     if chosen:
         lines += report.md_table([dict(preset=k, **v) for k, v in chosen.items()],
                                  [("preset", "preset"), ("case", "case"), ("overrides", "Settings overrides"),
-                                  ("wall_s", "wall s"), ("nbroken_l1", "n_broken L1"), ("iou", "IoU"),
+                                  ("wall_s", "wall s"), ("iou", "IoU"), ("nbroken_l1", "n_broken L1"),
                                   ("first_break_err", "dC first break"), ("energy_rel_l1", "energy rel L1")])
     else:
         lines.append("(no preset: the default case did not complete)")
