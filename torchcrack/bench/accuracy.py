@@ -45,7 +45,7 @@ MIN_CELL = 5            # triangles; smaller components are crumbs, not cells
 ERROR_KEY = "one_minus_iou"
 COLUMNS = ["case", "group", "overrides", "status", "wall_s", "steps", "solves", "cg_iters_mean",
            "n_triangles", "first_break_C", "n_broken", "n_cells", "first_break_err", "nbroken_l1",
-           "iou", "one_minus_iou", "energy_rel_l1", "cells_diff", "pareto"]
+           "iou", "one_minus_iou", "energy_rel_l1", "cells_diff", "iou_vs_default", "pareto"]
 
 
 @dataclass(frozen=True)
@@ -113,7 +113,8 @@ def cases(scene: Scene, quick: bool) -> list[Case]:
         Case("cg1e-4+interp", "combination", dict(cg_tol=1e-4, locate="interpolation")),
         Case("float32+cg1e-4+jacobi", "combination", dict(dtype="float32", cg_tol=1e-4, preconditioner="jacobi")),
     ]
-    return [ref] + knobs + combos
+    # the default again at the end: the spread of its two wall times is the timing noise
+    return [ref] + knobs + combos + [Case("default (repeat)", "repeat")]
 
 
 @dataclass
@@ -204,7 +205,7 @@ def presets(rows: list[dict]) -> dict[str, dict]:
     - ``accurate``: the most accurate case that costs at most 4x the chosen default.
     Errors are ``ERROR_KEY``; ties in error go to the cheaper case.
     """
-    pool = [r for r in rows if r["group"] != "reference" and r["status"] == "complete"
+    pool = [r for r in rows if r["group"] in ("knob", "combination") and r["status"] == "complete"
             and math.isfinite(r[ERROR_KEY])]
     base = next((r for r in pool if r["case"] == "default"), None)
     if base is None:
@@ -260,7 +261,7 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True) -> d
     scene = QUICK_SCENE if quick else FULL_SCENE
     todo = cases(scene, quick)
     t_all = time.perf_counter()
-    rows, ref = [], None
+    rows, ref, masks = [], None, {}
     for i, case in enumerate(todo):
         o = run_case(scene, case)
         if ref is None:
@@ -276,6 +277,11 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True) -> d
                          n_cells=o.n_cells, **err))
         say(f"[{i + 1}/{len(todo)}] {case.name}: {o.wall:.1f} s, {o.status}, first break {o.first_break:.4g}, "
             f"broken {int(o.broken.sum())}, n_broken L1 {err['nbroken_l1']:.3g}, IoU {err['iou']:.3g}")
+        masks[case.name] = o.broken if same else None
+    # does a knob change the pattern against today's default (not only against the reference)?
+    for r in rows:
+        m, d = masks[r["case"]], masks.get("default")
+        r["iou_vs_default"] = iou(m, d) if m is not None and d is not None else math.nan
     total = time.perf_counter() - t_all
     chosen = write(out, scene, rows, quick, total)
     return dict(cases=len(rows), seconds=round(total, 1), reference_s=round(rows[0]["wall_s"], 1),
@@ -309,16 +315,17 @@ def _markdown(scene: Scene, rows: list[dict], chosen: dict, quick: bool, total: 
              f"Machine: {report.machine()}.", f"Whole benchmark: {total:.0f} s.", "",
              f"Errors against the reference: first-break C (abs), n_broken L1 = integral over [0, C_end] of "
              f"|n/M - n_ref/M_ref| dC, IoU of the final broken masks (empty across lattices), energy relative "
-             f"L1 over C, crack cells (>= {MIN_CELL} triangles) minus the reference's. Wall time includes setup "
+             f"L1 over C, crack cells (>= {MIN_CELL} triangles) minus the reference's; 'IoU vs default': of the final mask against the default case's (does the knob change the pattern at all?); 'default (repeat)': the default run again at the end, its wall time against the first one's shows the timing noise. Wall time includes setup "
              f"(operator, factorization). Pareto: not dominated in (wall time, {ERROR_KEY} = 1 - IoU). One seed: the errors "
              f"of a chaotic pattern are single samples, not averages.", ""]
     lines += report.md_table(rows, [("case", "case"), ("overrides", "overrides"), ("status", "status"),
                                     ("wall_s", "wall s"), ("steps", "steps"), ("solves", "solves"),
-                                    ("cg_iters_mean", "CG it/step"), ("first_break_C", "first break C"),
+                                    ("cg_iters_mean", "CG it/step"), ("first_break_C", "first break C", 6),
                                     ("n_broken", "broken"), ("n_cells", "cells"),
                                     ("first_break_err", "dC first break"), ("nbroken_l1", "n_broken L1"),
                                     ("iou", "IoU"), ("energy_rel_l1", "energy rel L1"),
-                                    ("cells_diff", "d cells"), ("pareto", "Pareto")])
+                                    ("cells_diff", "d cells"), ("iou_vs_default", "IoU vs default"),
+                                    ("pareto", "Pareto")])
     lines += ["", "## Proposed presets", "",
               "Chosen by rule from the table above (same lattice, completed cases; see `presets()` in "
               f"torchcrack/bench/accuracy.py), error = {ERROR_KEY}: default = fastest case with error <= the current "

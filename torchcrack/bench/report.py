@@ -63,10 +63,11 @@ def write_csv(path: Path, rows: list[dict], columns: list[str]) -> None:
         f.write(buf.getvalue())
 
 
-def md_table(rows: list[dict], columns: list[tuple[str, str]]) -> list[str]:
-    """Markdown table lines; columns are (key, header) pairs."""
-    lines = ["| " + " | ".join(h for _, h in columns) + " |", "|" + "---|" * len(columns)]
-    lines += ["| " + " | ".join(fmt(r.get(k)) for k, _ in columns) + " |" for r in rows]
+def md_table(rows: list[dict], columns: list[tuple]) -> list[str]:
+    """Markdown table lines; columns are (key, header) or (key, header, significant digits) tuples."""
+    cols = [(c[0], c[1], c[2] if len(c) > 2 else 3) for c in columns]
+    lines = ["| " + " | ".join(h for _, h, _ in cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(fmt(r.get(k), d) for k, _, d in cols) + " |" for r in rows]
     return lines
 
 
