@@ -2,9 +2,10 @@
 
 Scene: Fig. 7's (L = 10 sqrt(2), mu = 1, tau = 0.01, Cs = 0.5, seed 0) at several n.
 Per n, one layer is advanced to just before its first break (coarse steps to C = 0.85,
-where nothing breaks, then default steps until the pass before the first removal); the
-measurement windows continue that state for ``window`` in C with the default settings, so
-they contain the first cracks (the expensive phase: rejections, factor updates).
+where nothing breaks, then default steps until the pass before the first removal); each
+measurement window continues that state for a fixed number of passes of the loop with the
+default settings, so it contains the first cracks (the expensive phase: a removal in most
+steps, rejected trials, factor updates).
 
 Methods per (n, B), per layer and accepted step (rejected trials included in the cost):
 - ``torchcrack batched``: B copies of the state, their tau and Cs spread by +-5 % (so the
@@ -39,7 +40,7 @@ import numpy as np
 import scipy.sparse.linalg as spla
 import torch
 
-from .. import Layers, Settings, State, make_lattice, simulate
+from .. import Layers, MemoryRecorder, Settings, State, make_lattice, simulate
 from ..operator import build
 from ..stiffness import Stiffness, assemble
 from . import report
@@ -58,7 +59,7 @@ class Plan:
 
     ns: tuple[int, ...]
     batches: tuple[int, ...]
-    window: float            # C span of each measurement window
+    passes: int              # timed passes of the loop per window (one trial per layer each)
     replay_steps: int        # accepted steps of the scipy replays
     shortcut_n: int          # n of the shortcut rows
     L: float = 10 * math.sqrt(2)
@@ -68,8 +69,8 @@ class Plan:
     cg_tol: float = 1e-6     # the default, also the scipy rtol
 
 
-FULL = Plan(ns=(50, 100, 200), batches=(1, 4, 16, 64), window=0.004, replay_steps=8, shortcut_n=100)
-QUICK = Plan(ns=(24,), batches=(1, 4), window=0.002, replay_steps=3, shortcut_n=24, L=10.0)
+FULL = Plan(ns=(50, 100, 200), batches=(1, 4, 16, 64), passes=24, replay_steps=10, shortcut_n=100)
+QUICK = Plan(ns=(24,), batches=(1, 4), passes=12, replay_steps=4, shortcut_n=24, L=10.0)
 
 
 class _Stop(Exception):
@@ -116,14 +117,36 @@ def restart(st: State) -> State:
 
 
 def window(op, layers: Layers, st: State, p: Plan, **settings) -> dict:
-    """Continue st for p.window in C; per-layer cost of the accepted steps."""
-    s = Settings(C_end=float(st.C.max()) + p.window, cg_tol=p.cg_tol, **settings)
-    res = simulate(op, layers, s, state=restart(st))
-    steps = len(res.series["C"])
-    return dict(wall=res.wall_seconds, steps=steps, solves=res.solves,
-                iters=float(res.series["cg_iters"].sum()),
-                breaks=int((res.state.n_broken - st.n_broken).sum()),
-                rejected=int(res.series["rejected"].sum()), C0=float(st.C.min()), C1=s.C_end, result=res)
+    """Continue st for 1 + p.passes passes of the loop (a pass = one trial for every running layer).
+
+    The first pass (it follows the setup) is not timed; the accepted layer-steps of the next
+    p.passes passes are, from the progress hook of one pass to that of the last. A window
+    in passes, not in C: right after the first break the layers take ~100 short steps per
+    0.01 of C (one removal per step), so a window in C would cost ~B x 100 steps.
+    Solves = accepted + rejected trials (slip_iters = 0).
+    """
+    rec = MemoryRecorder()
+    s = Settings(C_end=float(st.C.max()) + 1.0, cg_tol=p.cg_tol, **settings)
+    mark: dict = {"count": 0}
+
+    def hook(now: State) -> None:
+        if mark["count"] == 0:
+            mark.update(t0=time.perf_counter(), first=now, chunk0=len(rec.chunks))
+        mark.update(count=mark["count"] + 1, t1=time.perf_counter(), last=now)
+        if mark["count"] > p.passes:
+            raise _Stop
+
+    try:
+        simulate(op, layers, s, state=restart(st), recorder=rec, progress=hook)
+    except _Stop:
+        pass
+    rows = rec.chunks[mark["chunk0"]:]
+    steps = sum(len(r["member"]) for r in rows)
+    rejected = int(sum(r["rejected"].sum() for r in rows))
+    return dict(wall=mark["t1"] - mark["t0"], steps=steps, solves=steps + rejected,
+                iters=float(sum(r["cg_iters"].sum() for r in rows)),
+                breaks=int((mark["last"].n_broken - mark["first"].n_broken).sum()),
+                rejected=rejected, C0=float(mark["first"].C.min()), C1=float(mark["last"].C.max()))
 
 
 def _row(section, lat, method, batch, w: dict) -> dict:
@@ -144,10 +167,11 @@ def one_at_a_time(op, layers: Layers, st: State, p: Plan) -> dict:
 
 
 def record_systems(op, st: State, p: Plan) -> tuple[list, dict]:
-    """Layer 0's window, with its accepted trials: (C, W before, alive before, U before) each."""
+    """Layer 0's first p.replay_steps accepted trials from st: (C, W before, alive before, U before) each."""
     layer = Layers.of(p.mu, p.tau, p.Cs)
     seen = [st]
     systems = []
+    rec = MemoryRecorder()
 
     def hook(s: State) -> None:
         prev = seen[0]
@@ -155,10 +179,16 @@ def record_systems(op, st: State, p: Plan) -> tuple[list, dict]:
             systems.append((float(s.C[0]), prev.W[0].reshape(-1).numpy().copy(),
                             prev.alive[0].numpy().copy(), prev.U[0].reshape(-1).numpy().copy()))
         seen[0] = s
+        if len(systems) >= p.replay_steps:
+            raise _Stop
 
-    s = Settings(C_end=float(st.C[0]) + p.window, cg_tol=p.cg_tol)
-    res = simulate(op, layer, s, state=restart(st), progress=hook)
-    return systems[:p.replay_steps], dict(solves_per_step=res.solves / max(len(res.series["C"]), 1))
+    try:
+        simulate(op, layer, Settings(C_end=float(st.C[0]) + 1.0, cg_tol=p.cg_tol), state=restart(st),
+                 recorder=rec, progress=hook)
+    except _Stop:
+        pass
+    rejected = sum(int(r["rejected"].sum()) for r in rec.chunks)
+    return systems, dict(solves_per_step=1 + rejected / max(len(systems), 1))
 
 
 def scipy_baselines(op, st: State, p: Plan) -> list[tuple[str, dict]]:
@@ -188,7 +218,9 @@ def scipy_baselines(op, st: State, p: Plan) -> list[tuple[str, dict]]:
         iters += count[0]
     wall = time.perf_counter() - t
     k = len(systems)
-    out.append(("scipy CG (Jacobi, warm)", _scaled(wall, k, per_step, iters, st, p)))
+    breaks = len(set(keys)) - 1
+    span = (float(st.C[0]), systems[-1][0])
+    out.append(("scipy CG (Jacobi, warm)", _scaled(wall, 0.0, k, per_step, iters, breaks, span)))
     # (c) direct factors, one per distinct K (a break = a refactorization), reused otherwise
     solvers = [("scipy splu (reused)", lambda K: spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                                                            options=dict(SymmetricMode=True)).solve)]
@@ -201,20 +233,24 @@ def scipy_baselines(op, st: State, p: Plan) -> list[tuple[str, dict]]:
         # the window's first K was factored before it (once per run, amortized over ~1000 calm
         # steps); only the refactorizations after breaks are charged to the window
         made = {keys[0]: factor(Ks[keys[0]])}
-        t = time.perf_counter()
+        t_solve = t_factor = 0.0
         for b, key in zip(rhs, keys):
             if key not in made:
+                t = time.perf_counter()
                 made[key] = factor(Ks[key])
+                t_factor += time.perf_counter() - t
+            t = time.perf_counter()
             made[key](b)
-        out.append((name, _scaled(time.perf_counter() - t, k, per_step, 0, st, p)))
+            t_solve += time.perf_counter() - t
+        out.append((name, _scaled(t_solve, t_factor, k, per_step, 0, breaks, span)))
     return out
 
 
-def _scaled(wall: float, solves: int, per_step: float, iters: float, st: State, p: Plan) -> dict:
-    """Replayed solves -> cost per accepted step, at torchcrack's solves per accepted step."""
-    steps = solves / per_step
-    return dict(wall=wall, steps=steps, solves=solves, iters=iters, breaks=0, rejected=0,
-                C0=float(st.C[0]), C1=float(st.C[0]) + p.window)
+def _scaled(t_solve: float, t_factor: float, k: int, per_step: float, iters: float, breaks: int, C: tuple) -> dict:
+    """k replayed accepted trials -> their estimated cost with torchcrack's solves per accepted step
+    (rejected trials cost one more solve each; factorizations are paid once per break)."""
+    return dict(wall=t_solve * per_step + t_factor, steps=k, solves=k * per_step, iters=iters * per_step,
+                breaks=breaks, rejected=k * (per_step - 1), C0=C[0], C1=C[1])
 
 
 def stream_bandwidth(mb: int = 256, repeats: int = 5) -> float:
@@ -337,8 +373,8 @@ def _targets(p: Plan, rows: list[dict]) -> dict:
 
 def _markdown(p: Plan, rows, traffic, bandwidth, total, quick) -> str:
     t = _targets(p, rows)
-    cols = [("n", "n"), ("unknowns", "unknowns"), ("method", "method"), ("batch", "B"), ("C0", "C from"),
-            ("C1", "C to"), ("layer_steps", "layer-steps"), ("ms_per_layer_step", "ms / layer-step"),
+    cols = [("n", "n"), ("unknowns", "unknowns"), ("method", "method"), ("batch", "B"), ("C0", "C from", 5),
+            ("C1", "C to", 5), ("layer_steps", "layer-steps"), ("ms_per_layer_step", "ms / layer-step"),
             ("layer_steps_per_s", "layer-steps / s"), ("solves_per_step", "solves / step"),
             ("cg_iters_per_solve", "CG it / solve"), ("breaks_per_step", "breaks / step"),
             ("rejected_per_step", "rejected / step")]
@@ -353,8 +389,9 @@ def _markdown(p: Plan, rows, traffic, bandwidth, total, quick) -> str:
     lines = [f"# Speed per accepted layer-step{' (quick)' if quick else ''}", "",
              f"Machine: {report.machine()}.", f"Whole benchmark: {total:.0f} s.", "",
              f"Scene: Fig. 7 (L = {p.L:.6g}, mu = {p.mu}, tau = {p.tau}, Cs = {p.Cs}, seed 0), default Settings "
-             f"(cg_tol {p.cg_tol:g}, factor preconditioner, float64). Each window spans {p.window:g} in C from the "
-             f"pass before the layer's first break, so it contains the first cracks. Batched layers have tau and Cs "
+             f"(cg_tol {p.cg_tol:g}, factor preconditioner, float64). Each window is {p.passes} passes of the loop "
+             f"(one trial per layer each; a first, untimed pass before) from the pass before the layer's first break, "
+             f"so it contains the first cracks (a removal in most steps). Batched layers have tau and Cs "
              f"spread by +-{SPREAD * 50:.0f} % to desynchronize. 'one at a time' runs up to {SAMPLE} of the batch's "
              f"layers (evenly spread), each alone. scipy rows replay layer 0's first {p.replay_steps} accepted "
              f"systems of the same window one at a time (K, rhs and warm start of each trial; K assembly untimed), "
