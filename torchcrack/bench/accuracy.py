@@ -197,12 +197,12 @@ def pareto(cost: np.ndarray, error: np.ndarray) -> np.ndarray:
 
 
 def presets(rows: list[dict]) -> dict[str, dict]:
-    """Pick the presets from the measured rows (same-lattice, completed, non-reference cases).
+    """Pick the presets from the measured rows (same-lattice, completed knob/combination cases).
 
-    - ``default``: the fastest case whose error is at most the current default's (so it
-      is never worse than today's default, and cheaper or more accurate);
+    - ``default``: the most accurate case costing at most 1.1x the current default
+      (the same cost within the timing noise);
     - ``fast``: the fastest case whose error is at most twice the chosen default's;
-    - ``accurate``: the most accurate case that costs at most 4x the chosen default.
+    - ``accurate``: the most accurate case costing at most 4x the chosen default.
     Errors are ``ERROR_KEY``; ties in error go to the cheaper case.
     """
     pool = [r for r in rows if r["group"] in ("knob", "combination") and r["status"] == "complete"
@@ -210,12 +210,13 @@ def presets(rows: list[dict]) -> dict[str, dict]:
     base = next((r for r in pool if r["case"] == "default"), None)
     if base is None:
         return {}
-    by_cost = sorted(pool, key=lambda r: r["wall_s"])
-    default = next(r for r in by_cost if r[ERROR_KEY] <= base[ERROR_KEY])
-    fast = next(r for r in by_cost if r[ERROR_KEY] <= 2 * default[ERROR_KEY])
-    affordable = [r for r in pool if r["wall_s"] <= 4 * default["wall_s"]]
-    accurate = min(affordable, key=lambda r: (r[ERROR_KEY], r["wall_s"]))
-    return dict(fast=fast, default=default, accurate=accurate)
+
+    def best(limit):
+        return min((r for r in pool if r["wall_s"] <= limit), key=lambda r: (r[ERROR_KEY], r["wall_s"]))
+
+    default = best(1.1 * base["wall_s"])
+    fast = min((r for r in pool if r[ERROR_KEY] <= 2 * default[ERROR_KEY]), key=lambda r: r["wall_s"])
+    return dict(fast=fast, default=default, accurate=best(4 * default["wall_s"]))
 
 
 def _plot(path: Path, rows: list[dict], title: str) -> None:
@@ -328,8 +329,8 @@ def _markdown(scene: Scene, rows: list[dict], chosen: dict, quick: bool, total: 
                                     ("pareto", "Pareto")])
     lines += ["", "## Proposed presets", "",
               "Chosen by rule from the table above (same lattice, completed cases; see `presets()` in "
-              f"torchcrack/bench/accuracy.py), error = {ERROR_KEY}: default = fastest case with error <= the current "
-              "default's; fast = fastest with error <= 2x that; accurate = most accurate costing <= 4x default. "
+              f"torchcrack/bench/accuracy.py), error = {ERROR_KEY}: default = most accurate case costing <= 1.1x the "
+              "current default; fast = fastest with error <= 2x that; accurate = most accurate costing <= 4x default. "
               "Wall times on a shared machine vary by tens of percent.", ""]
     if chosen:
         lines += report.md_table([dict(preset=k, **v) for k, v in chosen.items()],
