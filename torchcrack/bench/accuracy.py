@@ -23,7 +23,6 @@ error, Pareto front marked).
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
