@@ -76,7 +76,7 @@ class Settings:
     preconditioner: str = "factor"
     refactor_iters: int = 20
     cg_rule: str = "rhs"
-    locate: str = "bisection"
+    locate: str = "interpolation"
     slip_iters: int = 0
     snapshots: tuple[float, ...] = ()
 

@@ -194,11 +194,10 @@ def record_systems(op, st: State, p: Plan) -> tuple[list, dict]:
 def scipy_baselines(op, st: State, p: Plan) -> list[tuple[str, dict]]:
     """Per-solve cost of scipy CG (Jacobi, warm) and of reused direct factors on layer 0's systems."""
     systems, info = record_systems(op, st, p)
-    mu = torch.tensor([p.mu], dtype=torch.float64)
     rhs = []
     for C, W, alive, _ in systems:
-        wts = op.weights(mu, torch.as_tensor(alive)[:, None])
-        rhs.append(op.rhs(torch.tensor([C], dtype=torch.float64), torch.as_tensor(W)[:, None], wts)[:, 0].numpy())
+        load = op.shrink_load(torch.as_tensor(alive)[:, None])
+        rhs.append(op.rhs(torch.tensor([C], dtype=torch.float64), torch.as_tensor(W)[:, None], load)[:, 0].numpy())
     Ks, keys = {}, []
     for _, _, alive, _ in systems:
         key = alive.tobytes()
