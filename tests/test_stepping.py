@@ -139,8 +139,7 @@ def test_resume_from_a_state_equals_one_run(lat):
     whole = tc.simulate(lat, layers, tc.Settings(C_end=1.4, snapshots=(1.25,)))
     first = tc.simulate(lat, layers, tc.Settings(C_end=1.25))
     assert (first.n_broken > 0).any()
-    rest = tc.simulate(lat, layers, tc.Settings(C_end=1.4),
-                       state=first.state.set(next_target=torch.zeros(2, dtype=torch.int64)))
+    rest = tc.simulate(lat, layers, tc.Settings(C_end=1.4), state=first.state)
     assert torch.equal(rest.state.alive, whole.state.alive)
     torch.testing.assert_close(rest.state.u, whole.state.u, rtol=1e-9, atol=1e-11)
     tail = whole.series["C"] > 1.25

@@ -193,7 +193,8 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         lattice: the shared lattice, or its operator already built in the run's dtype.
         layers: per-layer parameters, (B,) each.
         settings: numerical settings.
-        state: state to continue from (e.g. a checkpoint); must match the lattice and B.
+        state: state to continue from (e.g. a checkpoint or the ``state`` of an earlier
+            Result, with a larger C_end); must match the lattice and B.
         recorder: receives series rows and snapshots; a :class:`MemoryRecorder` if None.
         progress: called with the state after every pass of the loop.
     Returns:
@@ -222,7 +223,10 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
     if st.C.shape != (B,) or st.u.shape[1] != N or st.alive.shape[1] != M:
         raise ValueError(f"state has batch {tuple(st.C.shape)}, {st.u.shape[1]} sites, {st.alive.shape[1]} "
                          f"triangles; the run has {B} layers, {N} sites, {M} triangles")
-    st = st.set(dt=torch.minimum(st.dt, cap))
+    # targets already passed by a given state (a run continued with new settings): C has
+    # reached them, except the one a cascade is still working at
+    done = (targets[None, :-1] < st.C[:, None]) | ((targets[None, :-1] == st.C[:, None]) & ~st.cascade[:, None])
+    st = st.set(dt=torch.minimum(st.dt, cap), next_target=done.sum(-1))
     mem = MemoryRecorder() if recorder is None else None
     rec = recorder if recorder is not None else mem
     relax = _Relaxation(op, layers, settings, st.alive)
