@@ -117,6 +117,21 @@ def test_run_directory_and_reproducibility(tmp_path):
         assert np.array_equal(v, np.load(b / "snapshots" / "m001.npz")[k])
 
 
+def test_unrequested_outputs_are_not_made(tmp_path):
+    """images = false draws nothing; no snapshots requested stores none; the results are unchanged."""
+    p = write(tmp_path, TINY)
+    full, bare = tmp_path / "full", tmp_path / "bare"
+    assert main(["run", str(p), "--out", str(full), "--quiet"]) == 0
+    assert main(["run", str(p), "--out", str(bare), "--quiet", "--set", "run.images=false"]) == 0
+    assert not (bare / "images").exists() and len(list((full / "images").iterdir())) == 4
+    for name in ("series.csv", "members.csv"):
+        assert (bare / name).read_text() == (full / name).read_text()
+    none = tmp_path / "none"
+    assert main(["run", str(p), "--out", str(none), "--quiet", "--set", "run.snapshots=[]"]) == 0
+    assert list((none / "snapshots").iterdir()) == [] and list((none / "images").iterdir()) == []
+    assert json.loads((none / "manifest.json").read_text())["status"] == "complete"
+
+
 def test_existing_out_dir_refused(tmp_path, capsys):
     out = tmp_path / "o"
     out.mkdir()
