@@ -108,6 +108,30 @@ def test_near_degenerate_sites():
     check_sane(res)
 
 
+@pytest.mark.parametrize("locate", ["bisection", "interpolation"])
+def test_step_floor_is_reached_despite_rounding(lat, locate):
+    """Every triangle a candidate at once, from a C where C + dt_min - C rounds above dt_min:
+    each trial at the floor must remove one triangle, not be rejected again (that hung a sweep)."""
+    C0, dt_min = 2.512660551592249, 1e-6
+    assert (C0 + dt_min) - C0 > dt_min          # the trap this test sets
+    N, M = lat.points.shape[0], lat.triangles.shape[0]
+    st = tc.State.initial(1, N, M, dt_min).set(C=torch.tensor([C0], dtype=torch.float64))
+    passes = [0]
+
+    def count(_):
+        passes[0] += 1
+        if passes[0] > 50 * M:
+            raise RuntimeError(f"no progress after {passes[0]} passes")
+
+    # tau = 10: u stays ~0, so e1 ~ C^2/2 > 1/2 in every triangle
+    settings = tc.Settings(C_end=C0 + 2e-5, dt_min=dt_min, locate=locate)
+    res = tc.simulate(lat, tc.Layers.of(1.0, 10.0, math.inf), settings, state=st, progress=count)
+    assert res.status == ["complete"]
+    s = res.series
+    assert (np.diff(s["n_broken"]) <= 1).all() and s["n_broken"][-1] >= 10
+    check_sane(res)
+
+
 def test_bad_settings_raise_clear_errors(lat):
     L = tc.Layers.of(1.0, 0.01, 0.5)
     for kw, key in [(dict(integrator="rk4"), "integrator"), (dict(locate="newton"), "locate"),

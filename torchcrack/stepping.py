@@ -252,7 +252,10 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         cand = breaking.candidates(e1, st.alive)
         n_cand = cand.sum(-1)
         ok = running & ~failed_now
-        reject = ok & (n_cand > 1) & ~st.cascade & (dt_try > dt_min)
+        # at the floor when the intended step is dt_min: the realized C_try - C can round to
+        # just above dt_min (C = 2.51, dt 1e-6: 1.00000000014e-6), which must not reject forever
+        at_floor = (st.dt <= dt_min) | (dt_try <= dt_min)
+        reject = ok & (n_cand > 1) & ~st.cascade & ~at_floor
         accept = ok & ~reject
         victim = breaking.strongest(e1, cand)
         remove = accept & (victim >= 0)
