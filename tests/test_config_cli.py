@@ -146,6 +146,26 @@ def test_module_entry_point(tmp_path):
     assert r.returncode == 2 and "[model] mu" in r.stderr
 
 
+def test_sigterm_leaves_a_failed_manifest(tmp_path):
+    import signal
+    import time
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "torchcrack", "run", str(write(tmp_path, TINY)),
+                             "--out", str(out), "--quiet", "--set", "run.C_end=1000.0", "--set", "run.snapshots=[]"],
+                            stderr=subprocess.PIPE, text=True)
+    series = out / "series.csv"
+    for _ in range(600):
+        if series.exists() and series.stat().st_size > 200:
+            break
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM and "terminated" in err
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["status"] == "failed" and "Terminated" in man["error"] and man["end"]
+    assert not (out / "members.csv").exists()
+
+
 def test_interrupted_run_keeps_finished_work_and_says_failed(tmp_path):
     from torchcrack import rundir
     cfg = config.load(write(tmp_path, TINY))

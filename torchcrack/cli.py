@@ -3,12 +3,15 @@
   torchcrack run CONFIG [--out DIR] [--set section.key=value ...]   -> torchcrack.rundir.run
   torchcrack theory1d [--out DIR] [--quick]                           -> torchcrack.oned.report.write_report
   torchcrack bench accuracy|speed [--quick] [--out DIR]              -> torchcrack.bench.{accuracy,speed}.run
-Exit codes: 0 success, 1 a run failed, 2 bad input (config, arguments), 130 interrupted.
+Exit codes: 0 success, 1 a run failed, 2 bad input (config, arguments), 130 interrupted
+(Ctrl-C), 143 terminated (SIGTERM).
 """
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import time
 
 from . import __version__
@@ -123,13 +126,30 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a job scheduler, ``kill``): unwound like Ctrl-C, so the run directory says ``failed``."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated(f"signal {signum}")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return args.func(args)
+    except Terminated:
+        print("torchcrack: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         print("torchcrack: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":
