@@ -52,6 +52,10 @@ BAD = [
     ("[model]\nmu = \"soft\"\n", "[model] mu"),
     ("[sweep]\ntau = [0.01, -1.0]\n", "[sweep] tau"),
     ("[run]\nintegrator = \"rk4\"\n", "[run] integrator"),
+    ("[lattice]\nseed = -1\n", "[lattice] seed"),
+    ("[sweep]\nseed = [0, -3]\n", "[sweep] seed"),
+    ("[lattice]\nhull_quality = 0.95\n", "[lattice] hull_quality"),
+    ("[run]\ndt_growth = 0.5\n", "[run] dt_growth"),
 ]
 
 
@@ -137,6 +141,8 @@ def test_existing_out_dir_refused(tmp_path, capsys):
     out.mkdir()
     (out / "x").write_text("keep")
     assert main(["run", str(write(tmp_path, TINY)), "--out", str(out), "--quiet"]) == 2
+    assert (out / "x").read_text() == "keep"
+    assert main(["run", str(write(tmp_path, TINY)), "--out", str(out / "x"), "--quiet"]) == 2
     assert (out / "x").read_text() == "keep"
 
 

@@ -83,9 +83,11 @@ def test_long_run_to_C_100(lat):
 def test_float32_with_tolerance_below_its_reach(lat):
     with pytest.warns(tc.TorchcrackWarning, match="float32"):
         res = tc.simulate(lat, tc.Layers.of(1.0, 0.01, 0.5),
-                          tc.Settings(C_end=1.3, dtype="float32", cg_tol=1e-10))
+                          tc.Settings(C_end=1.3, dtype="float32", cg_tol=1e-10, snapshots=(0.1, 0.25, 1.3)))
     check_sane(res)
     assert res.status == ["complete"] and res.state.u.dtype == torch.float32
+    # 0.1 is not a float32 number: the snapshot is still taken, under the requested C
+    assert res.snapshots[0]["C"].tolist() == [0.1, 0.25, 1.3]
 
 
 def test_smallest_lattice():
@@ -136,7 +138,9 @@ def test_bad_settings_raise_clear_errors(lat):
     L = tc.Layers.of(1.0, 0.01, 0.5)
     for kw, key in [(dict(integrator="rk4"), "integrator"), (dict(locate="newton"), "locate"),
                     (dict(dt_min=1.0), "dt_min"), (dict(cg_tol=0.0), "cg_tol"),
-                    (dict(snapshots=(20.0,)), "snapshots"), (dict(C_end=math.inf), "C_end")]:
+                    (dict(snapshots=(20.0,)), "snapshots"), (dict(C_end=math.inf), "C_end"),
+                    (dict(dt_growth=0.0), "dt_growth"), (dict(cg_max_iter=0), "cg_max_iter"),
+                    (dict(refactor_iters=0), "refactor_iters")]:
         with pytest.raises(ValueError, match=key):
             tc.simulate(lat, L, tc.Settings(**kw))
     for kw, key in [(dict(mu=0.0), "mu"), (dict(tau=-1.0), "tau"), (dict(Cs=math.nan), "Cs")]:
@@ -165,3 +169,17 @@ def test_quiet_stretch_costs_no_iterations(lat):
 def test_quasi_static_keeps_no_lag(lat):
     res = tc.simulate(lat, tc.Layers.of(1.0, 0.0, 0.5), tc.Settings(C_end=1.5))
     assert torch.equal(res.state.u, res.state.U) and torch.equal(res.state.w, res.state.W)
+
+
+def test_quasi_static_path_equals_relaxation_with_a_vanishing_lag(lat):
+    """tau = 0 (no relaxation state) against the full Kelvin path with tau = dt_max / 30 and the
+    exact factor (1 - phi = e^-30): the same trajectory while nothing breaks, slip included."""
+    s = tc.Settings(C_end=0.95, integrator="exact")
+    qs = tc.simulate(lat, tc.Layers.of(1.0, 0.0, 0.3), s)
+    kv = tc.simulate(lat, tc.Layers.of(1.0, s.dt_max / 30, 0.3), s)
+    assert int(qs.state.n_broken[0]) == 0 == int(kv.state.n_broken[0])
+    assert qs.series["n_slip"][-1] > 0                       # slip is active, not a trivial case
+    assert np.array_equal(qs.series["C"], kv.series["C"])
+    np.testing.assert_allclose(kv.series["energy"], qs.series["energy"], rtol=1e-9)
+    torch.testing.assert_close(kv.state.u, qs.state.u, rtol=0, atol=1e-9)
+    torch.testing.assert_close(kv.state.w, qs.state.w, rtol=0, atol=1e-9)

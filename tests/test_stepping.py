@@ -121,6 +121,14 @@ def test_cg_failure_is_reported_per_layer(lat):
     r = tc.simulate(lat, tc.Layers.of([1.0, 1.0], [0.01, 0.01], [0.5, 0.5]),
                     tc.Settings(C_end=0.2, cg_max_iter=1, preconditioner="jacobi"))
     assert all(s.startswith("failed: CG did not converge") for s in r.status)
+    # mu = 100 needs ~190 Jacobi iterations on this lattice, mu = 1 ~60: a cap of 120 fails
+    # the stiff layer alone, and its batch mate runs on exactly as it would alone
+    settings = tc.Settings(C_end=0.2, cg_max_iter=120, preconditioner="jacobi")
+    both = tc.simulate(lat, tc.Layers.of([1.0, 100.0], [0.01, 0.01], [0.5, 0.5]), settings)
+    alone = tc.simulate(lat, tc.Layers.of(1.0, 0.01, 0.5), settings)
+    assert both.status[0] == "complete" and both.status[1].startswith("failed: CG did not converge in 120")
+    assert "relative residual" in both.status[1] and bool(both.state.failed[1]) and float(both.state.C[1]) < 0.2
+    assert torch.equal(both.state.u[0], alone.state.u[0]) and float(both.state.C[0]) == 0.2
 
 
 def test_inputs_not_mutated(lat):

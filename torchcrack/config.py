@@ -134,7 +134,11 @@ def validate(cfg: Config) -> Config:
     _finite("[lattice] jitter", la.jitter)
     need(0 <= la.jitter <= 0.5, "[lattice] jitter", "in [0, 0.5]", la.jitter)
     need(la.site_area in SITE_AREA_RULES, "[lattice] site_area", f"one of {SITE_AREA_RULES}", la.site_area)
-    need(0 <= la.hull_quality < 1, "[lattice] hull_quality", "in [0, 1)", la.hull_quality)
+    # above ~0.5 the trimming peels ordinary interior triangles of a jittered lattice, ring by ring
+    need(0 <= la.hull_quality <= 0.5, "[lattice] hull_quality", "in [0, 0.5]", la.hull_quality)
+    need(la.seed >= 0, "[lattice] seed", "an integer >= 0", la.seed)
+    for v in sw.seed:
+        need(v >= 0, "[sweep] seed", "integers >= 0", v)
     for table, mus, taus, css in (("model", (mo.mu,), (mo.tau,), (mo.Cs,)), ("sweep", sw.mu, sw.tau, sw.Cs)):
         for v in mus:
             _finite(f"[{table}] mu", v)

@@ -176,7 +176,7 @@ def make_lattice(kind: str = "random", n: int = 20, L: float = 10.0, jitter: flo
         jitter: half-width of the uniform site shift in units of the spacing, in [0, 0.5].
         seed: seed of the jitter.
         site_area: ``"voronoi"`` or ``"lumped"`` (see module docstring).
-        hull_quality: hull triangles of lower quality are trimmed, in [0, 1).
+        hull_quality: hull triangles of lower quality are trimmed, in [0, 0.5] (above, the peeling eats interior triangles).
     """
     if kind not in KINDS:
         raise ValueError(f"lattice.kind must be one of {KINDS}, got {kind!r}")
@@ -188,8 +188,10 @@ def make_lattice(kind: str = "random", n: int = 20, L: float = 10.0, jitter: flo
         raise ValueError(f"lattice.jitter must be in [0, 0.5], got {jitter!r}")
     if site_area not in SITE_AREA_RULES:
         raise ValueError(f"lattice.site_area must be one of {SITE_AREA_RULES}, got {site_area!r}")
-    if not (0.0 <= hull_quality < 1.0):
-        raise ValueError(f"lattice.hull_quality must be in [0, 1), got {hull_quality!r}")
+    if not (0.0 <= hull_quality <= 0.5):
+        raise ValueError(f"lattice.hull_quality must be in [0, 0.5], got {hull_quality!r}")
+    if int(seed) < 0:
+        raise ValueError(f"lattice.seed must be an integer >= 0, got {seed!r}")
     if kind == "regular":
         jitter = 0.0
     pts = sites(kind, int(n), float(L), float(jitter), int(seed))

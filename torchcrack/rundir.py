@@ -184,6 +184,8 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
     interrupted, manifest.json says ``failed`` with the error, and the exception is re-raised.
     """
     out = Path(out) if out is not None else default_out(cfg)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"run directory {str(out)!r} is an existing file; choose another --out")
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f"run directory {str(out)!r} exists and is not empty; choose another --out")
     (out / "snapshots").mkdir(parents=True, exist_ok=True)

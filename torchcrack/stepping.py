@@ -98,6 +98,11 @@ class Settings:
                              f"got {self.dt_min!r}, {self.dt_max!r}")
         if not 0 < self.cg_tol < 1:
             raise ValueError(f"run.cg_tol must be in (0, 1), got {self.cg_tol!r}")
+        if not (1 <= self.dt_growth < math.inf):
+            raise ValueError(f"run.dt_growth must be finite and >= 1, got {self.dt_growth!r}")
+        for key in ("cg_max_iter", "refactor_iters"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"run.{key} must be an integer >= 1, got {getattr(self, key)!r}")
         if self.slip_iters < 0:
             raise ValueError(f"run.slip_iters must be >= 0, got {self.slip_iters!r}")
         for c in self.snapshots:
@@ -207,7 +212,10 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
     layers = Layers.of(layers.mu, layers.tau, layers.Cs, dtype=dtype)
     B, N, M = layers.batch, op.n_unknowns // 2, op.n_triangles
     snap_set = {float(s) for s in settings.snapshots}
-    targets = torch.tensor(settings.targets() + [math.inf], dtype=dtype)
+    target_C = settings.targets() + [math.inf]           # float64, as requested
+    targets = torch.tensor(target_C, dtype=dtype)
+    # which targets are snapshots, by index: in float32 C_try is the rounded target
+    is_snap = torch.tensor([c in snap_set for c in target_C])
     cap = relaxation.dt_cap(settings.dt_max, layers.tau, settings.integrator)
     if settings.integrator == "euler" and bool((cap < settings.dt_max).any()):
         warnings.warn(f"euler integrator: dt capped at tau for layers with tau < dt_max = "
@@ -236,6 +244,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
 
     while True:
         target = targets[st.next_target]
+        target_index = st.next_target
         running = ~st.failed & torch.isfinite(target)
         if not running.any():
             break
@@ -294,11 +303,10 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
                 "dt": dt_try[idx].numpy(), "energy": energy_now[idx].numpy(),
                 "n_broken": st.n_broken[idx].numpy(), "n_slip": tr.slipping[idx].sum(-1).numpy(),
                 "cg_iters": tr.iterations[idx].numpy(), "rejected": rejected_before[idx].numpy()})
-            for b in torch.nonzero(reached & ~cascade_new).flatten().tolist():
-                if float(C_try[b]) in snap_set:
-                    rec.snapshot(b, {"C": np.float64(C_try[b]), "broken": (~alive_new[b]).numpy(),
-                                     "e1": e1[b].numpy(), "slipping": tr.slipping[b].numpy(),
-                                     "u": tr.u[b].numpy(), "w": tr.w[b].numpy()})
+            for b in torch.nonzero(reached & ~cascade_new & is_snap[target_index]).flatten().tolist():
+                rec.snapshot(b, {"C": np.float64(target_C[int(target_index[b])]), "broken": (~alive_new[b]).numpy(),
+                                 "e1": e1[b].numpy(), "slipping": tr.slipping[b].numpy(),
+                                 "u": tr.u[b].numpy(), "w": tr.w[b].numpy()})
         relax.update(accept, tr.iterations, remove, victim, st.alive)
         if progress is not None:
             progress(st)
@@ -365,7 +373,7 @@ class _Relaxation:
 
     def trial(self, st: State, C: torch.Tensor, dt: torch.Tensor, active: torch.Tensor) -> _Trial:
         sol = self.solve(st, C, st.W, st.U + dt[:, None, None] * st.dUdC, active)
-        U, iters, conv = _sites(sol.x), sol.iterations, sol.converged
+        U, iters, conv, relres = _sites(sol.x), sol.iterations, sol.converged, sol.relres
         solves = int(active.sum())
         W = st.W
         slipping = torch.zeros(U.shape[:2], dtype=torch.bool)
@@ -378,6 +386,8 @@ class _Relaxation:
                 sol = self.solve(st, C, W, U, again)
                 U = torch.where(again[:, None, None], _sites(sol.x), U)
                 iters, conv = iters + sol.iterations, conv & sol.converged
+                # a layer's reported residual: its worst solve of the step
+                relres = torch.where(again, torch.maximum(relres, sol.relres), relres)
                 solves += int(again.sum())
                 W2, slip2 = slip.project(U, W, self.layers.Cs, self.op.site_area)
                 W, slipping = torch.where(again[:, None, None], W2, W), slipping | (slip2 & again[:, None])
@@ -385,7 +395,7 @@ class _Relaxation:
         u = relaxation.relax(st.u, U, phi)
         w = relaxation.relax(st.w, W, phi) if self.any_slip else st.w
         return _Trial(U=U, u=u, W=W, w=w, slipping=slipping, iterations=iters, converged=conv,
-                      relres=sol.relres, solves=solves)
+                      relres=relres, solves=solves)
 
     def update(self, accept: torch.Tensor, iterations: torch.Tensor, remove: torch.Tensor,
                victim: torch.Tensor, alive: torch.Tensor) -> None:

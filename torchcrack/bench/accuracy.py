@@ -86,7 +86,7 @@ def cases(scene: Scene, quick: bool) -> list[Case]:
     ref = Case("reference", "reference", dict(QUICK_REFERENCE if quick else REFERENCE))
     if quick:
         return [ref, Case("default", "knob"), Case("float32", "knob", dict(dtype="float32")),
-                Case("interpolation", "knob", dict(locate="interpolation")),
+                Case("bisection", "knob", dict(locate="bisection")),
                 Case(f"n={scene.n + 4}", "knob", lattice=dict(n=scene.n + 4))]
     knobs = [
         Case("default", "knob"),
@@ -97,7 +97,7 @@ def cases(scene: Scene, quick: bool) -> list[Case]:
         Case("dt_max=3e-4", "knob", dict(dt_max=3e-4)),
         Case("dt_max=1e-4", "knob", dict(dt_max=1e-4)),
         Case("exact", "knob", dict(integrator="exact")),
-        Case("interpolation", "knob", dict(locate="interpolation")),
+        Case("bisection", "knob", dict(locate="bisection")),
         Case("jacobi", "knob", dict(preconditioner="jacobi")),
         Case("slip_iters=1", "knob", dict(slip_iters=1)),
         Case("slip_iters=2", "knob", dict(slip_iters=2)),
@@ -106,10 +106,10 @@ def cases(scene: Scene, quick: bool) -> list[Case]:
         Case(f"n={round(scene.n * 1.5)}", "knob", lattice=dict(n=round(scene.n * 1.5))),
     ]
     combos = [
-        Case("interp+slip1", "combination", dict(locate="interpolation", slip_iters=1)),
-        Case("interp+exact", "combination", dict(locate="interpolation", integrator="exact")),
-        Case("interp+slip1+dt3e-4", "combination", dict(locate="interpolation", slip_iters=1, dt_max=3e-4)),
-        Case("cg1e-4+interp", "combination", dict(cg_tol=1e-4, locate="interpolation")),
+        Case("bisection+slip1", "combination", dict(locate="bisection", slip_iters=1)),
+        Case("exact+slip1", "combination", dict(integrator="exact", slip_iters=1)),
+        Case("slip1+dt3e-4", "combination", dict(slip_iters=1, dt_max=3e-4)),
+        Case("cg1e-4+slip1", "combination", dict(cg_tol=1e-4, slip_iters=1)),
         Case("float32+cg1e-4+jacobi", "combination", dict(dtype="float32", cg_tol=1e-4, preconditioner="jacobi")),
     ]
     # the default again at the end: the spread of its two wall times is the timing noise
@@ -310,7 +310,7 @@ def _markdown(scene: Scene, rows: list[dict], chosen: dict, quick: bool, total: 
              f"Scene: random lattice n = {scene.n}, L = {scene.L:.6g}, seed {scene.seed}; mu = {scene.mu}, "
              f"tau = {scene.tau}, Cs = {scene.Cs}; one layer from C = 0 to C_end = {scene.C_end:g}.",
              f"Reference: `Settings({', '.join(f'{k}={v!r}' for k, v in ref.items())})`; every other case "
-             f"deviates from `Settings()` (dt_max 1e-3, cg_tol 1e-6, euler, bisection, factor, float64, slip_iters 0) "
+             f"deviates from `Settings()` (dt_max 1e-3, cg_tol 1e-6, euler, interpolation, factor, float64, slip_iters 0) "
              f"in the overrides listed.", "",
              f"Machine: {report.machine()}.", f"Whole benchmark: {total:.0f} s.", "",
              f"Errors against the reference: first-break C (abs), n_broken L1 = integral over [0, C_end] of "
