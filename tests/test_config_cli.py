@@ -1,8 +1,10 @@
 """Config validation, the CLI's exit codes and the run directory."""
 import csv
 import json
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -153,8 +155,6 @@ def test_module_entry_point(tmp_path):
 
 
 def test_sigterm_leaves_a_failed_manifest(tmp_path):
-    import signal
-    import time
     out = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "torchcrack", "run", str(write(tmp_path, TINY)),
                              "--out", str(out), "--quiet", "--set", "run.C_end=1000.0", "--set", "run.snapshots=[]"],

@@ -19,7 +19,7 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from .lattice import KINDS, SITE_AREA_RULES
+from .lattice import HULL_QUALITY_MAX, KINDS, SITE_AREA_RULES
 from .precond import PRECONDITIONERS
 from .relaxation import INTEGRATORS
 from .cg import RULES
@@ -134,8 +134,8 @@ def validate(cfg: Config) -> Config:
     _finite("[lattice] jitter", la.jitter)
     need(0 <= la.jitter <= 0.5, "[lattice] jitter", "in [0, 0.5]", la.jitter)
     need(la.site_area in SITE_AREA_RULES, "[lattice] site_area", f"one of {SITE_AREA_RULES}", la.site_area)
-    # above ~0.5 the trimming peels ordinary interior triangles of a jittered lattice, ring by ring
-    need(0 <= la.hull_quality <= 0.5, "[lattice] hull_quality", "in [0, 0.5]", la.hull_quality)
+    need(0 <= la.hull_quality <= HULL_QUALITY_MAX, "[lattice] hull_quality", f"in [0, {HULL_QUALITY_MAX}]",
+         la.hull_quality)
     need(la.seed >= 0, "[lattice] seed", "an integer >= 0", la.seed)
     for v in sw.seed:
         need(v >= 0, "[sweep] seed", "integers >= 0", v)

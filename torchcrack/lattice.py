@@ -109,6 +109,11 @@ def _boundary_edges(triangles: np.ndarray) -> np.ndarray:
     return on_boundary.any(axis=0)
 
 
+# above this the peeling of trim_hull reaches ordinary interior triangles of a jittered
+# lattice, ring by ring (0.5 already drops 1.6 % of them at n = 100, 0.95 most of the layer)
+HULL_QUALITY_MAX = 0.5
+
+
 def trim_hull(points: np.ndarray, triangles: np.ndarray, min_quality: float) -> tuple[np.ndarray, int]:
     """Drop boundary triangles of quality < min_quality until none is left. Returns (triangles, n_dropped)."""
     q = triangle_quality(points, triangles)
@@ -176,7 +181,7 @@ def make_lattice(kind: str = "random", n: int = 20, L: float = 10.0, jitter: flo
         jitter: half-width of the uniform site shift in units of the spacing, in [0, 0.5].
         seed: seed of the jitter.
         site_area: ``"voronoi"`` or ``"lumped"`` (see module docstring).
-        hull_quality: hull triangles of lower quality are trimmed, in [0, 0.5] (above, the peeling eats interior triangles).
+        hull_quality: hull triangles of lower quality are trimmed, in [0, HULL_QUALITY_MAX = 0.5].
     """
     if kind not in KINDS:
         raise ValueError(f"lattice.kind must be one of {KINDS}, got {kind!r}")
@@ -188,8 +193,8 @@ def make_lattice(kind: str = "random", n: int = 20, L: float = 10.0, jitter: flo
         raise ValueError(f"lattice.jitter must be in [0, 0.5], got {jitter!r}")
     if site_area not in SITE_AREA_RULES:
         raise ValueError(f"lattice.site_area must be one of {SITE_AREA_RULES}, got {site_area!r}")
-    if not (0.0 <= hull_quality <= 0.5):
-        raise ValueError(f"lattice.hull_quality must be in [0, 0.5], got {hull_quality!r}")
+    if not (0.0 <= hull_quality <= HULL_QUALITY_MAX):
+        raise ValueError(f"lattice.hull_quality must be in [0, {HULL_QUALITY_MAX}], got {hull_quality!r}")
     if int(seed) < 0:
         raise ValueError(f"lattice.seed must be an integer >= 0, got {seed!r}")
     if kind == "regular":

@@ -386,8 +386,9 @@ class _Relaxation:
                 sol = self.solve(st, C, W, U, again)
                 U = torch.where(again[:, None, None], _sites(sol.x), U)
                 iters, conv = iters + sol.iterations, conv & sol.converged
-                # a layer's reported residual: its worst solve of the step
-                relres = torch.where(again, torch.maximum(relres, sol.relres), relres)
+                # a layer's reported residual: its worst solve of the step (columns left
+                # out of this solve come back with relres 0)
+                relres = torch.maximum(relres, sol.relres)
                 solves += int(again.sum())
                 W2, slip2 = slip.project(U, W, self.layers.Cs, self.op.site_area)
                 W, slipping = torch.where(again[:, None, None], W2, W), slipping | (slip2 & again[:, None])
