@@ -5,8 +5,8 @@
   torchcrack status RUN_DIR                                          -> torchcrack.runstatus.read
   torchcrack stats RUN_DIR                                            -> torchcrack.runstats.write
   torchcrack theory1d [--out DIR] [--quick]                           -> torchcrack.oned.report.write_report
-  torchcrack bench accuracy|speed|dataset|checkpoint [--quick] [--whole-run] [--out DIR]
-                                                  -> torchcrack.bench.{accuracy,speed,dataset_cost,checkpoint}.run
+  torchcrack bench accuracy|speed|dataset|checkpoint|expert [--quick] [--whole-run] [--pairs N] [--out DIR]
+                                                  -> torchcrack.bench.{accuracy,speed,dataset_cost,checkpoint,versus}.run
   torchcrack figures [--quick] [--only FIG ...] [--out DIR] [--set ...] -> torchcrack.figures.make
 Exit codes: 0 success, 1 a run failed (or its directory cannot be written), 2 bad input
 (config, arguments, a changed config on resume, a finished or live run directory),
@@ -140,9 +140,17 @@ def _cmd_theory1d(args) -> int:
 
 def _cmd_bench(args) -> int:
     import importlib
-    mod = importlib.import_module(f"torchcrack.bench.{ {'dataset': 'dataset_cost'}.get(args.which, args.which)}")
+    mod = importlib.import_module(f"torchcrack.bench.{ {'dataset': 'dataset_cost', 'expert': 'versus'}.get(args.which, args.which)}")
     out = args.out or f"runs/bench-{args.which}"
     extra = dict(whole_run=True) if getattr(args, "whole_run", False) else {}
+    if args.pairs is not None:
+        if args.which != "expert":
+            print("torchcrack: error: --pairs is an option of 'bench expert' only", file=sys.stderr)
+            return 2
+        if args.pairs < 1:
+            print(f"torchcrack: error: --pairs must be >= 1, got {args.pairs}", file=sys.stderr)
+            return 2
+        extra["pairs"] = args.pairs
     print(_summary(out, mod.run(out, quick=args.quick, progress=not args.quiet, **extra)))
     return 0
 
@@ -184,11 +192,12 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=_cmd_theory1d)
     b = sub.add_parser("bench", help="measure the speed/accuracy trade of the numerical settings")
-    b.add_argument("which", choices=["accuracy", "speed", "dataset", "checkpoint"])
+    b.add_argument("which", choices=["accuracy", "speed", "dataset", "checkpoint", "expert"])
     b.add_argument("--out", help="output directory (default runs/bench-<which>)")
     b.add_argument("--quick", action="store_true", help="small sizes, for CI")
     b.add_argument("--whole-run", action="store_true",
                    help="speed: also run the Fig. 7 scene to C = 10 once per solver backend (minutes)")
+    b.add_argument("--pairs", type=int, help="expert: torchcrack/expert pairs of whole runs (default 2; quick 1)")
     b.add_argument("--quiet", action="store_true")
     b.set_defaults(func=_cmd_bench)
     f = sub.add_parser("figures", help="the paper's 2D figures, first breaks and crack speeds (runs what is missing)")

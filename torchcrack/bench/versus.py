@@ -1,0 +1,133 @@
+"""The whole run side by side: torchcrack against the expert script (``torchcrack bench expert``).
+
+Issue 10's bar: the Fig. 7 scene (n = 100, L = 10 sqrt 2, mu = 1, tau = 0.01, Cs = 0.5, seed 0)
+from C = 0 to 10 in at most 0.6x the time of an expert's single-layer CHOLMOD script
+(:mod:`torchcrack.bench.expert`). Both run the same lattice in separate subprocesses, one
+torch/BLAS thread each, alternately (pair k: torchcrack first for even k, the expert first for
+odd k, so a drift of the machine's load falls on both); torchcrack with ``solver = "cholmod"``
+and otherwise default settings. Timed inside each child around the simulate call (setup of
+operator and factor included, the lattice and the imports not): CPU (process) time, the
+number to read on a shared machine, and wall time; with them the load average (/proc/loadavg)
+at the start and end of each child. Quick mode: n = 20 to C = 2, one pair.
+
+Output: ``expert.csv`` (:data:`COLUMNS`) and ``expert.md`` in ``out_dir``.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from . import report
+
+FULL = dict(n=100, L=10 * math.sqrt(2), C_end=10.0, pairs=2)
+QUICK = dict(n=20, L=10 * math.sqrt(2), C_end=2.0, pairs=1)
+SCENE = dict(mu=1.0, tau=0.01, Cs=0.5)
+TARGET = 0.6          # torchcrack / expert, CPU time
+CODES = ("torchcrack", "expert")
+COLUMNS = ["pair", "code", "n", "C_end", "cpu_s", "wall_s", "load_start", "load_end", "steps", "solves",
+           "broken", "first_break_C"]
+_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _load() -> float:
+    try:
+        return float(Path("/proc/loadavg").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
+def one(code: str, n: int, L: float, C_end: float) -> dict:
+    """Run one layer of the scene with ``code`` ("torchcrack" or "expert") in this process."""
+    import torch
+    from .. import Layers, Settings, make_lattice, simulate
+    from . import expert
+    torch.set_num_threads(1)
+    lat = make_lattice("random", n, L, 0.5, 0)
+    load = _load()
+    t, c = time.perf_counter(), time.process_time()
+    if code == "torchcrack":
+        r = simulate(lat, Layers.of(SCENE["mu"], SCENE["tau"], SCENE["Cs"]),
+                     Settings(C_end=C_end, solver="cholmod"))
+        out = dict(steps=len(r.series["C"]), solves=r.solves, broken=int(r.n_broken[0]),
+                   first_break_C=float(r.first_break_C[0]))
+    elif code == "expert":
+        e = expert.simulate(lat, SCENE["mu"], SCENE["tau"], SCENE["Cs"], C_end)
+        out = dict(steps=e.steps, solves=e.solves, broken=e.n_broken, first_break_C=e.first_break_C)
+    else:
+        raise ValueError(f"code must be one of {CODES}, got {code!r}")
+    cpu, wall = time.process_time() - c, time.perf_counter() - t
+    return dict(code=code, n=n, C_end=C_end, cpu_s=cpu, wall_s=wall, load_start=load, load_end=_load(), **out)
+
+
+def _child(code: str, sc: dict) -> dict:
+    env = dict(os.environ, **{k: "1" for k in _THREADS})
+    root = str(Path(__file__).resolve().parents[2])      # this checkout's torchcrack, whatever the cwd
+    env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    proc = subprocess.run([sys.executable, "-m", "torchcrack.bench.versus", code, str(sc["n"]), repr(sc["L"]),
+                           repr(sc["C_end"])], env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"bench expert: the {code} run failed (exit {proc.returncode}): "
+                           f"{proc.stderr.strip().splitlines()[-1:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, pairs: int | None = None) -> dict:
+    """Run the pairs, write expert.csv and expert.md in ``out_dir``; return a summary."""
+    from . import expert                                  # noqa: F401 (fail here, not in a child)
+    try:
+        import sksparse.cholmod  # noqa: F401
+    except ImportError as e:
+        raise RuntimeError("bench expert needs scikit-sparse (CHOLMOD): "
+                           'pip install "torchcrack[cholmod]" (needs apt-get install libsuitesparse-dev)') from e
+    sc = dict(QUICK if quick else FULL)
+    if pairs is not None:
+        if pairs < 1:
+            raise ValueError(f"pairs must be >= 1, got {pairs!r}")
+        sc["pairs"] = pairs
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    say = report.Progress(progress, "bench expert")
+    t0 = time.perf_counter()
+    rows = []
+    for k in range(sc["pairs"]):
+        for code in (CODES if k % 2 == 0 else CODES[::-1]):
+            r = dict(pair=k + 1, **_child(code, sc))
+            rows.append(r)
+            say(f"pair {k + 1} {code}: {r['cpu_s']:.1f} s CPU, {r['wall_s']:.1f} s wall, {r['solves']} solves, "
+                f"{r['broken']} broken (load {r['load_start']:.1f} -> {r['load_end']:.1f})")
+    ratios = []
+    for k in range(sc["pairs"]):
+        tc, ex = (next(r for r in rows if r["pair"] == k + 1 and r["code"] == c) for c in CODES)
+        ratios.append(dict(pair=k + 1, cpu_ratio=tc["cpu_s"] / ex["cpu_s"], wall_ratio=tc["wall_s"] / ex["wall_s"],
+                           solves_ratio=tc["solves"] / ex["solves"]))
+    report.write_csv(out / "expert.csv", rows, COLUMNS)
+    best = min(r["cpu_ratio"] for r in ratios)
+    text = "\n".join([
+        "# The whole run: torchcrack against an expert's CHOLMOD script", "", report.machine(), "",
+        f"Scene: n = {sc['n']}, L = {sc['L']:.6g}, mu = {SCENE['mu']}, tau = {SCENE['tau']}, Cs = {SCENE['Cs']}, "
+        f"seed 0, one layer from C = 0 to {sc['C_end']:g}. torchcrack: `simulate` with `Settings(C_end, "
+        "solver='cholmod')`; expert: `torchcrack.bench.expert.simulate` (numpy + one CHOLMOD factor, a rank-3 "
+        "downdate per break, one solve per trial). Separate subprocesses, one thread each, alternating; "
+        "times inside the child around the call (setup included); load = 1-minute load average at start / end.",
+        "", *report.md_table(rows, [("pair", "pair"), ("code", "code"), ("cpu_s", "CPU s"), ("wall_s", "wall s"),
+                                    ("load_start", "load start"), ("load_end", "load end"), ("steps", "steps"),
+                                    ("solves", "solves"), ("broken", f"broken at C = {sc['C_end']:g}"),
+                                    ("first_break_C", "first break C", 8)]),
+        "", *report.md_table(ratios, [("pair", "pair"), ("cpu_ratio", "CPU torchcrack / expert"),
+                                      ("wall_ratio", "wall torchcrack / expert"),
+                                      ("solves_ratio", "solves torchcrack / expert")]),
+        "", f"Target: CPU ratio at most {TARGET} ({'met' if best <= TARGET else 'NOT met'}: best pair {best:.2f}).",
+        f"Whole benchmark: {time.perf_counter() - t0:.0f} s.", ""])
+    report.write_text(out / "expert.md", text)
+    return dict(n=sc["n"], C_end=sc["C_end"], pairs=sc["pairs"],
+                cpu_ratio={f"pair{r['pair']}": r["cpu_ratio"] for r in ratios},
+                best_cpu_ratio=best, target=TARGET)
+
+
+if __name__ == "__main__":          # one child: CODE N L C_END -> one JSON line
+    print(json.dumps(one(sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]))))
