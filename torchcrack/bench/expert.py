@@ -54,7 +54,8 @@ def model(points: np.ndarray, triangles: np.ndarray, tri_area: np.ndarray, site_
     """Strain matrix of linear triangles: grad N_i = (y_j - y_k, x_k - x_j) / 2T."""
     p = points[triangles]                                    # (M, 3, 2)
     j, k = [1, 2, 0], [2, 0, 1]
-    twoT = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])    # counter-clockwise: > 0
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    twoT = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]         # counter-clockwise: > 0
     gx = (p[:, j, 1] - p[:, k, 1]) / twoT[:, None]           # dN_i/dx (M, 3)
     gy = (p[:, k, 0] - p[:, j, 0]) / twoT[:, None]
     M, N = len(triangles), len(points)

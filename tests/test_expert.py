@@ -1,0 +1,64 @@
+"""The expert baseline (torchcrack.bench.expert) against torchcrack: two independent implementations
+of one layer (its own K, slip, relaxation, breaking and step control; only the lattice shared)."""
+import numpy as np
+import pytest
+import torch
+
+import torchcrack as tc
+from torchcrack.bench import expert
+from torchcrack.operator import build
+from torchcrack.stiffness import assemble
+
+pytest.importorskip("sksparse.cholmod")
+
+
+@pytest.fixture(scope="module")
+def lat():
+    return tc.make_lattice("random", 12, 8.0, 0.5, 3)
+
+
+def test_expert_stiffness_equals_torchcrack_assembly(lat):
+    """Two assemblies of K (expert: from points and areas; torchcrack: its strain operator)."""
+    for mu in (1.0, 0.02):
+        Ke = expert.model(lat.points, lat.triangles, lat.tri_area, lat.site_area).stiffness(mu)
+        Kt = assemble(build(lat), mu)
+        assert abs(Ke - Kt).max() <= 1e-12 * abs(Kt).max()
+
+
+def test_expert_first_solve_equals_torchcrack(lat):
+    """One step from C = 0: U = K^-1 f and u = (dt/tau) U agree to rounding."""
+    e = expert.simulate(lat, 0.5, 0.02, 0.3, C_end=1e-3)
+    r = tc.simulate(lat, tc.Layers.of(0.5, 0.02, 0.3), tc.Settings(C_end=1e-3, solver="cholmod", cg_tol=1e-13))
+    U = r.state.U[0].numpy()
+    assert np.abs(U).max() > 1e-5                         # something to compare
+    np.testing.assert_allclose(e.U, U, rtol=0, atol=1e-10 * np.abs(U).max())
+    np.testing.assert_allclose(e.u, r.state.u[0].numpy(), rtol=0, atol=1e-10 * np.abs(U).max())
+    assert e.steps == 1 and e.solves == 1
+
+
+@pytest.mark.parametrize("locate, Cs", [("interpolation", 0.5), ("bisection", float("inf"))])
+def test_expert_run_follows_torchcrack_break_for_break(locate, Cs):
+    """n = 16 through the first cracks (slip, rejected trials, retries, downdates): the same steps,
+    the same triangles removed in the same order, the same first-break C and energy series.
+    torchcrack solves to cg_tol = 1e-13 here: at its default 1e-6 its U differs from the exact
+    solve by up to that residual, enough to move a retry dt by ~1e-7 and branch the pattern."""
+    lat = tc.make_lattice("random", 16, 10.0, 0.5, 0)
+    e = expert.simulate(lat, 1.0, 0.01, Cs, C_end=1.3, locate=locate)
+    rec = tc.MemoryRecorder()
+    r = tc.simulate(lat, tc.Layers.of(1.0, 0.01, Cs),
+                    tc.Settings(C_end=1.3, solver="cholmod", cg_tol=1e-13, locate=locate), recorder=rec)
+    s = rec.series()
+    assert e.n_broken > 20 and s["rejected"].sum() > 0          # cracks, and trials retried
+    assert e.steps == len(s["C"]) and e.solves == r.solves
+    np.testing.assert_array_equal(e.removed, rec.removal_table()["triangle"])
+    assert abs(e.first_break_C - float(r.first_break_C[0])) < 1e-9
+    np.testing.assert_allclose(e.series["C"], s["C"], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(e.series["n_broken"], s["n_broken"])
+    np.testing.assert_array_equal(e.series["n_slip"], s["n_slip"])
+    np.testing.assert_allclose(e.series["energy"], s["energy"], rtol=1e-8)
+    np.testing.assert_allclose(e.w, r.state.w[0].numpy(), rtol=0, atol=1e-9)
+
+
+def test_expert_rejects_tau_zero(lat):
+    with pytest.raises(ValueError, match="tau must be > 0"):
+        expert.simulate(lat, tau=0.0, C_end=0.01)
