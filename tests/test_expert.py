@@ -62,3 +62,25 @@ def test_expert_run_follows_torchcrack_break_for_break(locate, Cs):
 def test_expert_rejects_tau_zero(lat):
     with pytest.raises(ValueError, match="tau must be > 0"):
         expert.simulate(lat, tau=0.0, C_end=0.01)
+
+
+def test_bench_expert_pairs_is_checked():
+    """--pairs belongs to 'bench expert' and must be >= 1 (exit 2, nothing run)."""
+    from torchcrack import cli
+    assert cli.main(["bench", "speed", "--pairs", "2", "--out", "/nonexistent/x"]) == 2
+    assert cli.main(["bench", "expert", "--pairs", "0", "--out", "/nonexistent/x"]) == 2
+
+
+@pytest.mark.slow
+def test_bench_expert_quick_end_to_end(tmp_path):
+    """`torchcrack bench expert --quick`: both codes run the n = 20 scene to C = 2 in subprocesses and
+    agree (first break to 1e-6; broken counts within 5 %: default cg_tol, so not bit for bit)."""
+    import csv
+    from torchcrack.bench import versus
+    summary = versus.run(tmp_path, quick=True, progress=False)
+    rows = {r["code"]: r for r in csv.DictReader(open(tmp_path / "expert.csv"))}
+    tc_, ex = rows["torchcrack"], rows["expert"]
+    assert abs(float(tc_["first_break_C"]) - float(ex["first_break_C"])) < 1e-6
+    assert abs(int(tc_["broken"]) - int(ex["broken"])) <= 0.05 * int(ex["broken"]) and int(ex["broken"]) > 100
+    assert summary["best_cpu_ratio"] == pytest.approx(float(tc_["cpu_s"]) / float(ex["cpu_s"]), rel=1e-4)
+    assert "Target: CPU ratio at most 0.6" in (tmp_path / "expert.md").read_text()

@@ -151,7 +151,12 @@ def _cmd_bench(args) -> int:
             print(f"torchcrack: error: --pairs must be >= 1, got {args.pairs}", file=sys.stderr)
             return 2
         extra["pairs"] = args.pairs
-    print(_summary(out, mod.run(out, quick=args.quick, progress=not args.quiet, **extra)))
+    try:
+        summary = mod.run(out, quick=args.quick, progress=not args.quiet, **extra)
+    except ImportError as e:          # an optional backend the benchmark needs
+        print(f"torchcrack: error: {e}", file=sys.stderr)
+        return 2
+    print(_summary(out, summary))
     return 0
 
 

@@ -6,6 +6,8 @@
   per-trial target).
 - :func:`step_split`: one cracking window of B layers with the preconditioner's solves and
   the products with K timed apart: solve / product / rest of the loop, per layer-trial.
+- :func:`batch_vs_alone`: B layers of one scene in one ``simulate`` call against some of them
+  alone, per layer, in CPU and wall time (the issue's batching target).
 - :func:`whole_run`: one scene from C = 0 to C_end, once per backend, in one invocation
   (opt-in: ``torchcrack bench speed --whole-run``; the Fig. 7 scene to C = 10 takes minutes).
 Times are wall seconds of ``simulate``'s loop (``Result.wall_seconds``) unless stated.
@@ -159,6 +161,50 @@ def step_split(lat, op, crack, p, B, window, spread_layers, repeat) -> list[dict
         total = 1e3 * w["wall"] / trials
         rows.append(dict(n=lat.params["n"], solver=s, batch=B, ms_per_layer_trial=total, solve_ms=solve,
                          product_ms=prod, rest_ms=max(total - solve - prod, 0.0)))
+    return rows
+
+
+def batch_vs_alone(n: int = 40, B: int = 16, C_end: float = 1.3, sample: int = 4, pairs: int = 2,
+                   say=print) -> list[dict]:
+    """Per layer, B layers of the Fig. 7 scene at n in one batch against ``sample`` of them alone.
+
+    The layers are :func:`torchcrack.bench.speed.spread_layers`' (tau and Cs spread by +-5 %),
+    default settings to C_end; one process, the simulate calls timed by process time (CPU) and
+    wall clock, setup included. Pair k runs the batch first for even k, the single layers first
+    for odd k. Each row: the pair's per-layer times, their ratios batch / alone, and whether every
+    sampled layer alone equals its batch row bit for bit (series and final u)."""
+    from . import speed
+    p = speed.FULL
+    lat = make_lattice("random", n, p.L, 0.5, 0)
+    layers = speed.spread_layers(p, B)
+    picks = np.unique(np.linspace(0, B - 1, sample).round().astype(int)).tolist()
+    settings = Settings(C_end=C_end)
+
+    def timed(lay):
+        t, c = time.perf_counter(), time.process_time()
+        r = simulate(lat, lay, settings)
+        return r, time.process_time() - c, time.perf_counter() - t
+
+    rows = []
+    for k in range(pairs):
+        out = {}
+        for what in (("batch", "alone") if k % 2 == 0 else ("alone", "batch")):
+            if what == "batch":
+                out["batch"] = timed(layers)
+            else:
+                out["alone"] = [timed(Layers.of(float(layers.mu[b]), float(layers.tau[b]), float(layers.Cs[b])))
+                                for b in picks]
+        rb, cpu_b, wall_b = out["batch"]
+        same = all(np.array_equal(ra.series["n_broken"], rb.series["n_broken"][rb.series["member"] == b])
+                   and np.array_equal(ra.series["energy"], rb.series["energy"][rb.series["member"] == b])
+                   and bool((ra.state.u[0] == rb.state.u[b]).all()) for (ra, _, _), b in zip(out["alone"], picks))
+        cpu_a = sum(c for _, c, _ in out["alone"]) / len(picks)
+        wall_a = sum(w for _, _, w in out["alone"]) / len(picks)
+        rows.append(dict(pair=k + 1, n=n, batch=B, C_end=C_end, cpu_per_layer_batch=cpu_b / B, cpu_alone=cpu_a,
+                         cpu_ratio=cpu_b / B / cpu_a, wall_per_layer_batch=wall_b / B, wall_alone=wall_a,
+                         wall_ratio=wall_b / B / wall_a, bitwise=same))
+        say(f"pair {k + 1}: per layer CPU {cpu_b / B:.2f} s in the batch vs {cpu_a:.2f} s alone "
+            f"({rows[-1]['cpu_ratio']:.2f}), wall {rows[-1]['wall_ratio']:.2f}; bit for bit: {same}")
     return rows
 
 

@@ -82,8 +82,8 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, pair
     try:
         import sksparse.cholmod  # noqa: F401
     except ImportError as e:
-        raise RuntimeError("bench expert needs scikit-sparse (CHOLMOD): "
-                           'pip install "torchcrack[cholmod]" (needs apt-get install libsuitesparse-dev)') from e
+        raise ImportError("bench expert needs scikit-sparse (CHOLMOD): "
+                          'pip install "torchcrack[cholmod]" (needs apt-get install libsuitesparse-dev)') from e
     sc = dict(QUICK if quick else FULL)
     if pairs is not None:
         if pairs < 1:
