@@ -64,6 +64,59 @@ def one(code: str, n: int, L: float, C_end: float) -> dict:
     return dict(code=code, n=n, C_end=C_end, cpu_s=cpu, wall_s=wall, load_start=load, load_end=_load(), **out)
 
 
+def split(code: str, n: int = 100, C_end: float = 1.5) -> dict:
+    """CPU seconds of one run of ``code`` in this process split into its factor solves, downdates and
+    sparse products (torchcrack: the products with the unbroken K of CG, without their
+    broken-triangle correction, and with the strain operator, S u for e1; the expert's one
+    product S u per trial is part of its rest). The pieces are timed by wrapping those calls with process-time
+    accumulators (a few us per call on top); ``rest`` is everything else."""
+    import contextlib
+    import torch
+    from .. import Layers, Settings, make_lattice, operator, simulate, solvers, stiffness
+    from . import expert
+    torch.set_num_threads(1)
+    lat = make_lattice("random", n, FULL["L"], 0.5, 0)
+    acc = dict(solve=0.0, downdate=0.0, K_product=0.0, strain_product=0.0)
+
+    def timed(f, key):
+        def g(*a, **k):
+            c = time.process_time()
+            out = f(*a, **k)
+            acc[key] += time.process_time() - c
+            return out
+        return g
+
+    with contextlib.ExitStack() as undo:
+        def patch(obj, name, new):
+            old = getattr(obj, name)
+            setattr(obj, name, new)
+            undo.callback(setattr, obj, name, old)
+
+        c = time.process_time()
+        if code == "torchcrack":
+            patch(solvers.Cholmod, "solve", timed(solvers.Cholmod.solve, "solve"))
+            patch(solvers.Cholmod, "downdate", timed(solvers.Cholmod.downdate, "downdate"))
+            patch(stiffness, "spmm", timed(stiffness.spmm, "K_product"))
+            patch(operator, "spmm", timed(operator.spmm, "strain_product"))
+            r = simulate(lat, Layers.of(SCENE["mu"], SCENE["tau"], SCENE["Cs"]), Settings(C_end=C_end, solver="cholmod"))
+            trials = r.solves
+        else:
+            import sksparse.cholmod as chm
+
+            class Timed:
+                def __init__(self, F):
+                    self.F = F
+                    self.solve_A = timed(F.solve_A, "solve")
+                    self.update_inplace = timed(F.update_inplace, "downdate")
+
+            make = chm.cholesky
+            patch(chm, "cholesky", lambda K, mode: Timed(make(K, mode=mode)))
+            trials = expert.simulate(lat, SCENE["mu"], SCENE["tau"], SCENE["Cs"], C_end).solves
+        total = time.process_time() - c
+    return dict(code=code, n=n, C_end=C_end, trials=trials, total_s=total,
+                rest_s=total - sum(acc.values()), **{f"{k}_s": v for k, v in acc.items()})
+
+
 def _child(code: str, sc: dict) -> dict:
     env = dict(os.environ, **{k: "1" for k in _THREADS})
     root = str(Path(__file__).resolve().parents[2])      # this checkout's torchcrack, whatever the cwd
