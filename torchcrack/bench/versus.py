@@ -77,12 +77,14 @@ def split(code: str, n: int = 100, C_end: float = 1.5) -> dict:
     torch.set_num_threads(1)
     lat = make_lattice("random", n, FULL["L"], 0.5, 0)
     acc = dict(solve=0.0, downdate=0.0, K_product=0.0, strain_product=0.0)
+    calls = dict.fromkeys(acc, 0)
 
     def timed(f, key):
         def g(*a, **k):
             c = time.process_time()
             out = f(*a, **k)
             acc[key] += time.process_time() - c
+            calls[key] += 1
             return out
         return g
 
@@ -113,7 +115,7 @@ def split(code: str, n: int = 100, C_end: float = 1.5) -> dict:
             patch(chm, "cholesky", lambda K, mode: Timed(make(K, mode=mode)))
             trials = expert.simulate(lat, SCENE["mu"], SCENE["tau"], SCENE["Cs"], C_end).solves
         total = time.process_time() - c
-    return dict(code=code, n=n, C_end=C_end, trials=trials, total_s=total,
+    return dict(code=code, n=n, C_end=C_end, trials=trials, factor_solves=calls["solve"], total_s=total,
                 rest_s=total - sum(acc.values()), **{f"{k}_s": v for k, v in acc.items()})
 
 
