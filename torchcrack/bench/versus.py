@@ -119,6 +119,35 @@ def split(code: str, n: int = 100, C_end: float = 1.5) -> dict:
                 rest_s=total - sum(acc.values()), **{f"{k}_s": v for k, v in acc.items()})
 
 
+def agreement(n: int, C_end: float, cg_tol: float = 1e-6, at=(1.05, 1.1, 1.2, 1.5, 2.0)) -> dict:
+    """torchcrack (cholmod, ``cg_tol``) and the expert on one layer of the scene at n, in this process:
+    first-break C, steps, solves, the accepted step where the C sequences first differ by > 1e-9
+    (``branch_step``, None if never), broken counts and energies at the C values ``at`` (the last
+    accepted step at or below each), and the largest relative energy difference before the branch."""
+    import numpy as np
+    import torch
+    from .. import Layers, Settings, make_lattice, simulate
+    from . import expert
+    torch.set_num_threads(1)
+    lat = make_lattice("random", n, FULL["L"], 0.5, 0)
+    r = simulate(lat, Layers.of(SCENE["mu"], SCENE["tau"], SCENE["Cs"]),
+                 Settings(C_end=C_end, solver="cholmod", cg_tol=cg_tol))
+    e = expert.simulate(lat, SCENE["mu"], SCENE["tau"], SCENE["Cs"], C_end)
+    s, x = r.series, e.series
+    m = min(len(s["C"]), len(x["C"]))
+    off = np.flatnonzero(np.abs(s["C"][:m] - x["C"][:m]) > 1e-9)
+    branch = int(off[0]) if len(off) else (None if len(s["C"]) == len(x["C"]) else m)
+    upto = m if branch is None else branch
+    pick = lambda ser, c, k: ser[k][np.searchsorted(ser["C"], c, side="right") - 1]
+    return dict(n=n, C_end=C_end, cg_tol=cg_tol,
+                first_break_C=(float(r.first_break_C[0]), e.first_break_C),
+                steps=(len(s["C"]), e.steps), solves=(r.solves, e.solves), branch_step=branch,
+                energy_rel_before_branch=float(np.max(np.abs(s["energy"][:upto] - x["energy"][:upto])
+                                                      / np.abs(x["energy"][:upto]))) if upto else 0.0,
+                broken={c: (int(pick(s, c, "n_broken")), int(pick(x, c, "n_broken"))) for c in at if c <= C_end},
+                energy={c: (float(pick(s, c, "energy")), float(pick(x, c, "energy"))) for c in at if c <= C_end})
+
+
 def _child(code: str, sc: dict) -> dict:
     env = dict(os.environ, **{k: "1" for k in _THREADS})
     root = str(Path(__file__).resolve().parents[2])      # this checkout's torchcrack, whatever the cwd
