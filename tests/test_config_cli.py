@@ -7,12 +7,13 @@ import subprocess
 import sys
 import time
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import torchcrack as tc
-from torchcrack import config
+from torchcrack import config, dataset, design, statistics
 from torchcrack.cli import main
 
 TINY = """
@@ -217,18 +218,36 @@ def test_workers_give_the_same_run_as_one_process(tmp_path):
         assert all(np.array_equal(a[k], b[k]) for k in a)
 
 
+_FIXED = dict(mu=1.0, tau=0.01, Cs=0.5)
+
+
 @pytest.mark.parametrize("table,key,value,api", [
     ("run", "dt_max", "inf", lambda: tc.Settings(dt_max=math.inf).check()),
     ("run", "dt_min", "0.5", lambda: tc.Settings(dt_min=0.5).check()),
     ("run", "locate", '"newton"', lambda: tc.Settings(locate="newton").check()),
     ("lattice", "jitter", "0.7", lambda: tc.make_lattice(jitter=0.7)),
     ("model", "tau", "-1.0", lambda: tc.Layers.of(1.0, -1.0, 0.5)),
+    ("sweep", "samples", "0", lambda: design.random_design(0, 0, {}, _FIXED)),
+    ("sweep", "root_seed", "-1", lambda: design.random_design(-1, 1, {}, _FIXED)),
+    ("sweep", "Cs", "{min = 1.0, max = 0.5}", lambda: design.random_design(0, 1, {"Cs": design.Range(1.0, 0.5)}, _FIXED)),
+    ("sweep", "tau", "{min = 0.0, max = 0.5, log = true}",
+     lambda: design.random_design(0, 1, {"tau": design.Range(0.0, 0.5, True)}, _FIXED)),
+    ("sweep", "mu", "{min = 0.0, max = 1.0}", lambda: design.random_design(0, 1, {"mu": design.Range(0.0, 1.0)}, _FIXED)),
+    ("sweep", "Cs", '{min = 0.1, max = nan}', lambda: design.random_design(0, 1, {"Cs": design.Range(0.1, math.nan)}, _FIXED)),
+    ("dataset", "resolution", "4", lambda: dataset.Writer(Path("unused"), None, 4)),
+    ("dataset", "fields", '["e1", "pressure"]', lambda: dataset.Writer(Path("unused"), None, 64, ("e1", "pressure"))),
+    ("dataset", "fields", '["e1", "e1"]', lambda: dataset.Writer(Path("unused"), None, 64, ("e1", "e1"))),
+    ("dataset", "min_triangles", "0", lambda: statistics.cells(None, [], 0)),
 ])
 def test_one_rule_reported_by_argument_name_and_by_toml_key(table, key, value, api):
     """The API and the config check apply the same rule: the same message, only the place named differs."""
     with pytest.raises(ValueError) as from_api:
         api()
+    data = {table: {key: tomllib.loads(f"v = {value}")["v"]}}
+    if table == "sweep" and key in design.PARAMS:
+        data["sweep"]["samples"] = 1
     with pytest.raises(config.ConfigError) as from_toml:
-        config.from_dict({table: {key: tomllib.loads(f"v = {value}")["v"]}})
-    assert str(from_api.value).startswith(f"{key} must be ")
+        config.from_dict(data)
+    assert str(from_api.value).split(" must be ")[0] in (key, f"{key}.min", f"{key}.max"), from_api.value
+    assert str(from_toml.value) == f"[{table}] {from_api.value}"
     assert str(from_toml.value) == f"[{table}] {from_api.value}"

@@ -159,22 +159,9 @@ def validate(cfg: Config) -> Config:
     for v in cfg.sweep.seed:
         rules.SEED.check(v, cfg.sweep, "[sweep] seed", ConfigError)
     rules.check_all(SETTINGS_RULES + RUN_OUTPUT_RULES, cfg.run, where("run"), ConfigError)
-    _check_dataset(cfg.dataset)
+    from . import dataset                                   # lazy: PIL, scipy
+    rules.check_all(dataset.RULES, cfg.dataset, where("dataset"), ConfigError)
     return cfg
-
-
-def _check_dataset(ds: DatasetConfig) -> None:
-    from .dataset import FIELDS
-
-    def need(ok: bool, key: str, rule: str, value):
-        if not ok:
-            raise ConfigError(f"[dataset] {key} must be {rule}, got {value!r}")
-
-    need(8 <= ds.resolution <= 4096, "resolution", "an integer in [8, 4096]", ds.resolution)
-    for f in ds.fields:
-        need(f in FIELDS, "fields", f"names from {tuple(FIELDS)}", f)
-    need(len(set(ds.fields)) == len(ds.fields), "fields", "names without repeats", list(ds.fields))
-    need(ds.min_triangles >= 1, "min_triangles", "an integer >= 1", ds.min_triangles)
 
 
 def from_dict(data: dict) -> Config:

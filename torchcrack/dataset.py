@@ -24,10 +24,11 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
-from . import atomic, raster, statistics
+from . import atomic, raster, rules, statistics
 from .lattice import Lattice
 
 # field name -> (where it lives, how it is read from a snapshot)
@@ -36,6 +37,10 @@ FIELDS = {
     "slipping": ("site", "1 where the bottom element slips, interpolated linearly (0..1)"),
     "slip": ("site", "|w|, the distance the bottom element has slipped"),
 }
+# the [dataset] keys' rules, by argument name in Writer and by TOML key in config.validate
+RULES = (rules.RESOLUTION,
+         rules.Rule("fields", lambda v, _: v in FIELDS, f"names from {tuple(FIELDS)}", each=True),
+         rules.UNIQUE_FIELDS, rules.MIN_TRIANGLES)
 COLUMNS = ("file_name", "sample", "member", "snapshot", "C", "mu", "tau", "Cs", "seed", "lattice", "n", "L",
            "jitter", "site_area", "hull_quality", "resolution", "fields", "fields_file", "status",
            "first_break_C")
@@ -77,6 +82,7 @@ class Writer:
 
     def __init__(self, root: Path, lattice: Lattice, resolution: int, fields=(), min_triangles: int = 5,
                  n_snapshots: int = 1):
+        rules.check_all(RULES, SimpleNamespace(resolution=resolution, fields=tuple(fields), min_triangles=min_triangles))
         self.root, self.lattice, self.fields = Path(root), lattice, tuple(fields)
         self.min_triangles, self.n_snapshots = min_triangles, max(1, n_snapshots)
         self.pm = raster.lattice_map(lattice, resolution)

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import rules, state
+
 PARAMS = ("mu", "tau", "Cs")
 STREAM = {"mu": 0, "tau": 1, "Cs": 2, "seed": 3}
 
@@ -45,6 +47,17 @@ def _error(msg: str):
     return ConfigError(msg)
 
 
+def check_range(key: str, r: Range, prefix: str = "", error: type[Exception] = ValueError) -> None:
+    """Raise ``error("<prefix><key>.min must be ...")`` unless r is a valid range of parameter ``key``.
+
+    The rules of :mod:`torchcrack.rules` (``RANGE``: finite bounds, min <= max, min > 0 with
+    log) and the parameter's own ([model], ``Layers.of``) rule on both bounds.
+    """
+    rules.check_all(rules.RANGE, r, lambda k: f"{prefix}{key}.{k}", error)
+    for k in ("min", "max"):                 # the same bounds as Layers.of and [model]
+        state.RULES[key].check(getattr(r, k), None, f"{prefix}{key}.{k}", error)
+
+
 def parse_range(key: str, value: dict) -> Range:
     """``[sweep] key = {min, max, log}`` -> Range; ConfigError naming the key on bad input."""
     where = f"[sweep] {key}"
@@ -54,31 +67,22 @@ def parse_range(key: str, value: dict) -> Range:
     for k in ("min", "max"):
         if k not in value:
             raise _error(f"{where} needs {k} (a range is {{min = ..., max = ..., log = false}})")
-        v = value[k]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise _error(f"{where}.{k} must be a finite number, got {v!r}")
     log = value.get("log", False)
     if not isinstance(log, bool):
         raise _error(f"{where}.log must be true or false, got {log!r}")
-    r = Range(float(value["min"]), float(value["max"]), log)
-    if r.min > r.max:
-        raise _error(f"{where}.min must be <= {key}.max, got min = {r.min:g} > max = {r.max:g}")
-    if r.log and r.min <= 0:
-        raise _error(f"{where}.min must be > 0 with log = true, got {r.min:g}")
+    r = Range(value["min"], value["max"], log)
     from .config import ConfigError
-    from .state import RULES                 # the same bounds as Layers.of and [model]
-    for k in ("min", "max"):
-        RULES[key].check(getattr(r, k), None, f"{where}.{k}", ConfigError)
-    return r
+    check_range(key, r, "[sweep] ", ConfigError)
+    return Range(float(r.min), float(r.max), log)
 
 
 def validate(sweep, given: set[str]) -> None:
     """Check the design rules of a SweepConfig; ``given`` are the keys the TOML table set."""
+    from .config import ConfigError
     random = "samples" in given
-    if random and sweep.samples < 1:
-        raise _error(f"[sweep] samples must be an integer >= 1, got {sweep.samples!r}")
-    if sweep.root_seed < 0:
-        raise _error(f"[sweep] root_seed must be an integer >= 0, got {sweep.root_seed!r}")
+    if random:
+        rules.SAMPLES.check(sweep.samples, sweep, "[sweep] samples", ConfigError)
+    rules.ROOT_SEED.check(sweep.root_seed, sweep, "[sweep] root_seed", ConfigError)
     for key in PARAMS:
         v = getattr(sweep, key)
         if isinstance(v, Range) and not random:
@@ -95,13 +99,23 @@ def _uniform(root: int, index: int, stream: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy=root, spawn_key=(index, stream))))
 
 
-def random_member(root: int, index: int, ranges: dict[str, Range], fixed: dict) -> dict:
+def random_member(root_seed: int, index: int, ranges: dict[str, Range], fixed: dict) -> dict:
     """Member ``index`` of a random design: ``fixed`` (mu, tau, Cs) overridden by draws from ``ranges``."""
     m = dict(member=index, **{k: fixed[k] for k in PARAMS})
     for key, r in ranges.items():
-        m[key] = r.value(float(_uniform(root, index, STREAM[key]).random()))
-    m["seed"] = int(np.random.SeedSequence(entropy=root, spawn_key=(index, STREAM["seed"])).generate_state(1)[0])
+        m[key] = r.value(float(_uniform(root_seed, index, STREAM[key]).random()))
+    m["seed"] = int(np.random.SeedSequence(entropy=root_seed, spawn_key=(index, STREAM["seed"])).generate_state(1)[0])
     return m
+
+
+def random_design(root_seed: int, samples: int, ranges: dict[str, Range], fixed: dict) -> list[dict]:
+    """Members 0 .. samples - 1 of a random design (:func:`random_member`), after checking
+    ``samples``, ``root_seed`` and each range (ValueError naming the argument, e.g. ``Cs.min``)."""
+    rules.SAMPLES.check(samples)
+    rules.ROOT_SEED.check(root_seed)
+    for key, r in ranges.items():
+        check_range(key, r)
+    return [random_member(root_seed, i, ranges, fixed) for i in range(samples)]
 
 
 def members(cfg) -> list[dict]:
@@ -110,7 +124,7 @@ def members(cfg) -> list[dict]:
     if sw.samples >= 1:
         ranges = {k: getattr(sw, k) for k in PARAMS if isinstance(getattr(sw, k), Range)}
         fixed = dict(mu=cfg.model.mu, tau=cfg.model.tau, Cs=cfg.model.Cs)
-        return [random_member(sw.root_seed, i, ranges, fixed) for i in range(sw.samples)]
+        return random_design(sw.root_seed, sw.samples, ranges, fixed)
     axes = [sw.mu or (cfg.model.mu,), sw.tau or (cfg.model.tau,), sw.Cs or (cfg.model.Cs,),
             sw.seed or (cfg.lattice.seed,)]
     return [dict(member=i, mu=mu, tau=tau, Cs=Cs, seed=seed)

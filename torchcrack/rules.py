@@ -122,3 +122,17 @@ NAME = Rule("name", lambda v, _: isinstance(v, str) and bool(v) and all(c.isalnu
             "a non-empty name of letters, digits, '-', '_' or '.'")
 WORKERS = integer("workers", 1)
 THREADS = integer("threads", 0, " (0: torch's default)")
+
+# ---- [sweep] random design (design.random_design, design.Range); a range is named by its
+# parameter (Cs.min), and its bounds also obey that parameter's [model] rule
+SAMPLES = integer("samples", 1)
+ROOT_SEED = integer("root_seed", 0)
+RANGE = (Rule("min", lambda v, _: _finite(v), "a finite number"),
+         Rule("max", lambda v, _: _finite(v), "a finite number"),
+         Rule("min", lambda v, r: v <= r.max, lambda r: f"<= max = {r.max:g}"),
+         Rule("min", lambda v, r: v > 0 or not r.log, "> 0 with log = true"))
+
+# ---- [dataset] (dataset.Writer, statistics.cells); the field names are dataset.FIELDS' keys
+RESOLUTION = Rule("resolution", lambda v, _: _integer(v) and 8 <= v <= 4096, "an integer in [8, 4096]")
+MIN_TRIANGLES = integer("min_triangles", 1)
+UNIQUE_FIELDS = Rule("fields", lambda v, _: len(set(v)) == len(v), "names without repeats")

@@ -52,6 +52,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
 
+from . import rules
 from .lattice import Lattice, triangle_adjacency, triangle_edges
 
 OUTSIDE = -2          # region label of the outside of the layer
@@ -95,6 +96,7 @@ class CellStats:
 
 def cells(lattice: Lattice, broken: np.ndarray, min_triangles: int = 1) -> CellStats:
     """Crack cells of a broken mask (M,) bool; components smaller than min_triangles are fragments."""
+    rules.MIN_TRIANGLES.check(min_triangles)
     broken = np.asarray(broken, bool)
     M = lattice.n_triangles
     top = _topology(lattice)
