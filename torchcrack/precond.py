@@ -54,9 +54,17 @@ class JacobiPreconditioner:
 
     def __init__(self, op: StrainOperator, mu: torch.Tensor, solver: str = "auto"):
         self.op, self.mu = op, mu          # solver: unused (no factor)
+        self._last = None
 
     def apply(self, alive: torch.Tensor) -> torch.Tensor:
-        return 1.0 / self.op.diagonal(self.op.weights(self.mu, alive.T))
+        """(2N, B) 1 / diag K_b; kept while the same alive tensor comes back unmodified
+        (the passes without a removal), as :meth:`torchcrack.stiffness.Stiffness.bind` keeps its matvec."""
+        last = self._last
+        if last is not None and last[0] is alive and last[1] == alive._version:
+            return last[2]
+        inv = 1.0 / self.op.diagonal(self.op.weights(self.mu, alive.T))
+        self._last = (alive, alive._version, inv)
+        return inv
 
     def broke(self, layers, triangles, alive) -> None:
         pass

@@ -317,6 +317,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
     failures: dict[int, Failure] = {}
     solves = 0
     arange_B = torch.arange(B)
+    refreshes_seen = -1             # relax.precond.refreshes when factor_base was last compared
     t0 = time.perf_counter()
 
     while True:
@@ -410,9 +411,13 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
                                  "e1": e1[b].numpy(), "slipping": tr.slipping[b].numpy(),
                                  "u": tr.u[b].numpy(), "w": tr.w[b].numpy()})
         relax.update(accept, tr.iterations, remove, victim, st.alive)
-        folded = getattr(relax.precond, "folded", None)       # the factor preconditioner's refactors
-        if folded is not None and not torch.equal(folded, st.factor_base):
-            st = st.set(factor_base=folded.clone())
+        # the factor preconditioner's refactors: folded changes only in a refresh, so it is
+        # compared once (a continued relaxation's earlier refreshes) and after each refresh
+        refreshes = getattr(relax.precond, "refreshes", None)
+        if refreshes is not None and refreshes != refreshes_seen:
+            refreshes_seen = refreshes
+            if not torch.equal(relax.precond.folded, st.factor_base):
+                st = st.set(factor_base=relax.precond.folded.clone())
         if progress is not None:
             progress(st)
 
