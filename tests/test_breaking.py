@@ -28,6 +28,11 @@ def test_strongest_takes_the_largest_e1_and_the_lowest_index_on_ties():
     assert breaking.strongest(e1, cand).tolist() == [1, 1, 1, -1]
 
 
+def _retry(locate, *args):
+    """The retry dt as simulate computes it: the rule Settings.choices() looks up for ``locate``."""
+    return stepping.Settings(locate=locate).choices().locate(*args)
+
+
 def _crossing(old, new):
     return (breaking.THRESHOLD - old) / (new - old)
 
@@ -41,9 +46,9 @@ def test_interpolated_retry_lands_between_the_first_two_crossings():
     assert [_crossing(o, n) for o, n in zip(old[0, :3].tolist(), new[0, :3].tolist())] == \
         pytest.approx([0.4, 0.5, 0.75])
     dt, dt_min = torch.tensor([1e-3], dtype=f64), torch.tensor([1e-6], dtype=f64)
-    got = stepping._retry_dt("interpolation", old, new, cand, dt, dt_min)
+    got = _retry("interpolation", old, new, cand, dt, dt_min)
     assert float(got) == pytest.approx(0.45 * 1e-3, rel=1e-12)      # midway between 0.4 and 0.5
-    assert float(stepping._retry_dt("bisection", old, new, cand, dt, dt_min)) == 0.5e-3
+    assert float(_retry("bisection", old, new, cand, dt, dt_min)) == 0.5e-3
 
 
 def test_interpolated_retry_bounds_and_fallbacks():
@@ -54,6 +59,6 @@ def test_interpolated_retry_bounds_and_fallbacks():
                        dtype=f64)
     new = torch.tensor([[0.56, 0.56, 0.0], [0.52, 0.515, 0.0], [0.59, 0.58, 0.0]], dtype=f64)
     cand = torch.tensor([[True, True, False]] * 3)
-    got = stepping._retry_dt("interpolation", old, new, cand, dt, dt_min)
+    got = _retry("interpolation", old, new, cand, dt, dt_min)
     assert got.tolist() == pytest.approx([0.5e-3, 0.9e-3, 4e-4], rel=1e-9)
     assert math.isclose(_crossing(0.02, 0.52), 0.96) and abs(_crossing(0.01, 0.515) - 0.97) < 1e-3

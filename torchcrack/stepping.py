@@ -500,12 +500,6 @@ SETTINGS_RULES = (rules.C_END, rules.DT_MAX, rules.DT_MIN, rules.DT_GROWTH, rule
                   precond.RULE, cg.RULE, rules.one_of("locate", LOCATE), solvers.RULE, solvers.INSTALLED_RULE)
 
 
-def _retry_dt(locate: str, e1_old: torch.Tensor, e1_new: torch.Tensor, cand: torch.Tensor,
-              dt_try: torch.Tensor, dt_min: torch.Tensor) -> torch.Tensor:
-    """dt of the retry of a trial with several candidates, by the rule named ``locate``. (B,) each; e1, cand (B, M)."""
-    return LOCATE[locate](e1_old, e1_new, cand, dt_try, dt_min)
-
-
 @dataclass(frozen=True)
 class _Trial:
     U: torch.Tensor
