@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from torchcrack import cli, figures
+from torchcrack import cli, figures, rundir
 
 EXPECTED = {
     "fig07": ["fig07.png"], "fig08_10": ["fig08.png", "fig10.png", "fig10_zoom.png"], "fig09": ["fig09.png"],
@@ -37,8 +37,19 @@ def test_quick_pattern_and_series_figures(tmp_path, capsys):
     assert np.load(tmp_path / "runs" / "fig09" / "removals" / "m000.npz")["C"][0] == s["fig09"]["first_break_C"]
     # a second call reuses the run (no new run directory), and a different config is refused
     assert figures.make(tmp_path, quick=True, only=["fig09"])["fig09"]["first_break_C"] == s["fig09"]["first_break_C"]
-    with pytest.raises(FileExistsError, match="another config"):
+    with pytest.raises(FileExistsError, match=r"another config .*\(model\.mu differs\)"):
         figures.make(tmp_path, quick=True, only=["fig09"], overrides=("model.mu=0.5",))
+    with pytest.raises(FileExistsError, match=r"\(run\.cg_tol differs\)"):     # a [run] key that is not a HOW key
+        figures.make(tmp_path, quick=True, only=["fig09"], overrides=("run.cg_tol=1e-9",))
+    # the keys that only say how a run executes (those a resume may change) do not make another
+    # config: the run is reused, not rerun; every HOW key needs a value here
+    manifest = tmp_path / "runs" / "fig09" / "manifest.json"
+    before = manifest.stat().st_mtime_ns
+    how = {"run.executor": '"dask"', "run.scheduler": '"tcp://127.0.0.1:1"', "run.threads": "3",
+           "run.checkpoint_seconds": "7.0", "run.name": '"elsewhere"', "run.workers": "2", "run.batch_size": "3"}
+    assert rundir.HOW_KEYS <= set(how)
+    again = figures.make(tmp_path, quick=True, only=["fig09"], overrides=tuple(f"{k}={how[k]}" for k in rundir.HOW_KEYS))
+    assert again["fig09"]["first_break_C"] == s["fig09"]["first_break_C"] and manifest.stat().st_mtime_ns == before
     capsys.readouterr()
     assert cli.main(["figures", "--quick", "--only", "fig09", "--out", str(tmp_path), "--quiet",
                      "--set", "model.mu=0.5"]) == 2

@@ -161,10 +161,16 @@ def from_run(run_dir: str | Path, member: int, **kw) -> list[Branch]:
     lat_file = run_dir / f"lattice_seed{seed}.npz"
     lat = np.load(lat_file if lat_file.exists() else run_dir / "lattice.npz")
     rem = np.load(run_dir / "removals" / f"m{member:03d}.npz")
-    centroid = lat["points"][lat["triangles"]].mean(axis=1)
     import tomllib
     la = tomllib.loads((run_dir / "config.toml").read_text())["lattice"]
-    return branches(centroid[rem["triangle"]], rem["C"], la["L"] / la["n"], **kw)
+    return of_removals(lat, rem, la["L"] / la["n"], **kw)
+
+
+def of_removals(lat, rem, spacing: float, **kw) -> list[Branch]:
+    """:func:`branches` of a lattice's arrays (``points`` (N, 2), ``triangles`` (M, 3)) and one
+    member's removals (``triangle`` (K,), ``C`` (K,), in removal order); spacing L / n."""
+    centroid = lat["points"][lat["triangles"]].mean(axis=1)
+    return branches(centroid[rem["triangle"]], rem["C"], spacing, **kw)
 
 
 def fit_power(x: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None, n_boot: int = 2000,

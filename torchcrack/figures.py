@@ -4,8 +4,8 @@
 ``torchcrack figures``. Each figure names the runs it needs (a config under
 ``configs/paper/`` plus overrides); a run lives in ``out/runs/<run name>/`` and is made by
 :func:`torchcrack.rundir.run` when missing. An existing run directory is reused only if
-its resolved ``config.toml`` is the one asked for (so a quick run is never taken for a
-full one). Images go to ``out/<figure>*.png``, the numbers behind them to
+its resolved ``config.toml`` is the one asked for but for the keys that only say how a run
+executes (``rundir.HOW_KEYS``; so a quick run is never taken for a full one). Images go to ``out/<figure>*.png``, the numbers behind them to
 ``out/summary.json`` (merged with what an earlier call wrote there).
 
 ``quick`` shrinks every run (lattice n/5, at least 10; C_end at most 1.6, snapshots past
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import csv
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -25,7 +25,6 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from . import atomic, config as config_mod, crackspeed, render, rundir, theory
-from .observables import cells
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs" / "paper"
 QUICK_C_END = 1.6
@@ -66,21 +65,24 @@ def resolve(spec: RunSpec, quick: bool, overrides: tuple[str, ...] = ()) -> conf
 def ensure_run(spec: RunSpec, root: Path, quick: bool, overrides: tuple[str, ...] = (),
                log: Callable[[str], None] = lambda s: None) -> Path:
     """The run directory of ``spec`` under ``root``, made if missing. Raises FileExistsError if a
-    directory of that name holds another config or an unfinished run."""
+    directory of that name holds another config or an unfinished run.
+
+    Another config: one that differs in a key other than those that only say how the run
+    executes (:data:`torchcrack.rundir.HOW_KEYS`, which a resume may change too)."""
     cfg = resolve(spec, quick, overrides)
     d = root / spec.name
     if (d / "manifest.json").exists():
         # read back through load(): keys added to the config since the run was made take their
         # defaults on both sides, so a run stays reusable across versions that only add keys
         try:
-            have = config_mod.to_toml(config_mod.load(d / "config.toml"))
+            diff = rundir._settings_diff(config_mod.load(d / "config.toml"), cfg)
         except config_mod.ConfigError:
-            have = ""
+            diff = ["config.toml (unreadable)"]
         status = json.loads((d / "manifest.json").read_text()).get("status")
-        if have != config_mod.to_toml(cfg):
+        if diff:
             raise FileExistsError(f"run directory {str(d)!r} holds another config than {spec.config} "
-                                  f"{' '.join(spec.overrides + tuple(overrides))}{' (quick)' if quick else ''}; "
-                                  "remove it or choose another --out")
+                                  f"{' '.join(spec.overrides + tuple(overrides))}{' (quick)' if quick else ''} "
+                                  f"({diff[0]} differs); remove it or choose another --out")
         if status != "complete":
             raise FileExistsError(f"run directory {str(d)!r} is {status!r}, not complete; remove it to rerun")
         return d
@@ -92,11 +94,16 @@ def ensure_run(spec: RunSpec, root: Path, quick: bool, overrides: tuple[str, ...
 
 @dataclass(frozen=True)
 class Run:
-    """A finished run directory, read back: members (list of dicts), series (dict of arrays)."""
+    """A finished run directory, read back: members (list of dicts), series (dict of arrays).
+
+    Its lattice, snapshot and removal files are read once, when first asked for, and kept
+    (the figures' helpers ask for the same member's files several times).
+    """
     path: Path
     cfg: dict
     members: list[dict]
     series: dict[str, np.ndarray]
+    _files: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def read(cls, path: Path) -> "Run":
@@ -111,12 +118,22 @@ class Run:
         series = {k: np.atleast_1d(rows[k]) for k in rows.dtype.names}
         return cls(path, tomllib.loads((path / "config.toml").read_text()), members, series)
 
+    def _npz(self, path: Path) -> dict[str, np.ndarray]:
+        if path not in self._files:
+            with np.load(path) as z:
+                self._files[path] = {k: z[k] for k in z.files}
+        return self._files[path]
+
     def lattice(self, seed: int) -> dict[str, np.ndarray]:
         f = self.path / f"lattice_seed{seed}.npz"
-        return dict(np.load(f if f.exists() else self.path / "lattice.npz"))
+        return self._npz(f if f.exists() else self.path / "lattice.npz")
 
     def snapshot(self, member: int) -> dict[str, np.ndarray]:
-        return dict(np.load(self.path / "snapshots" / f"m{member:03d}.npz"))
+        return self._npz(self.path / "snapshots" / f"m{member:03d}.npz")
+
+    def removals(self, member: int) -> dict[str, np.ndarray]:
+        """removals/m###.npz: triangle (K,) and C (K,) of each removal, in order."""
+        return self._npz(self.path / "removals" / f"m{member:03d}.npz")
 
     def where(self, **kw) -> list[dict]:
         return [m for m in self.members if all(np.isclose(m[k], v) for k, v in kw.items())]
@@ -147,10 +164,9 @@ def cell_stats(run: Run, member: int, min_triangles: int = 5) -> dict:
     m = next(x for x in run.members if x["member"] == member)
     snap = run.snapshot(member)
     lat = _Lat(run.lattice(m["seed"]), run.cfg["lattice"])
-    st = cells(lat, snap["broken"][-1], min_triangles=min_triangles)
     full = statistics.snapshot(lat, snap["broken"][-1], snap["slipping"][-1], min_triangles=min_triangles)
-    return dict(C=float(snap["C"][-1]), n_cells=st.n_cells, mean_area=float(st.areas.mean()) if st.n_cells else 0.0,
-                crack_length=st.crack_length, n_broken=int(snap["broken"][-1].sum()),
+    return dict(C=float(snap["C"][-1]), n_cells=full["n_cells"], mean_area=full["area_mean"] if full["n_cells"] else 0.0,
+                crack_length=full["crack_length"], n_broken=int(snap["broken"][-1].sum()),
                 **{k: full[k] for k in ("n_junctions", "n_T", "n_Y", "n_X")})
 
 
@@ -158,7 +174,7 @@ def burst_share(run: Run, member: int, lo: float = 1.0, hi: float = 2.0, width: 
     """Share of the removals in [lo, hi) that fall in the ``top`` busiest C bins of ``width``:
     near 1 when cracks form in a few bursts (a step-like broken count), ``top * width / (hi - lo)``
     when they form at an even rate."""
-    C = np.load(run.path / "removals" / f"m{member:03d}.npz")["C"]
+    C = run.removals(member)["C"]
     C = C[(C >= lo) & (C < hi)]
     if not len(C):
         return float("nan")
@@ -171,7 +187,7 @@ def junctions(run: Run, member: int) -> dict:
     share above 75 degrees (a uniform spread of directions puts 1/6 there)."""
     m = next(x for x in run.members if x["member"] == member)
     lat = run.lattice(m["seed"])
-    rem = np.load(run.path / "removals" / f"m{member:03d}.npz")
+    rem = run.removals(member)
     centroid = lat["points"][lat["triangles"]].mean(axis=1)
     ang = crackspeed.junction_angles(centroid[rem["triangle"]], rem["C"], run.spacing)
     return dict(n=len(ang), median=float(np.median(ang)) if len(ang) else None,
@@ -413,7 +429,7 @@ def first_break_site(run: Run, member: int) -> tuple[float, float]:
     """Centroid of the first removed triangle, relative to the layer's centre, in units of L/2."""
     m = next(x for x in run.members if x["member"] == member)
     lat = run.lattice(m["seed"])
-    rem = np.load(run.path / "removals" / f"m{member:03d}.npz")
+    rem = run.removals(member)
     c = lat["points"][lat["triangles"][rem["triangle"][0]]].mean(0)
     centre = 0.5 * (lat["points"].min(0) + lat["points"].max(0))
     return tuple(float(x) for x in (c - centre) / (0.5 * run.cfg["lattice"]["L"]))
@@ -464,7 +480,7 @@ def _crackspeed(runs, out):
     r = runs["crackspeed"]
     rows = []
     for m in r.members:
-        bs = crackspeed.from_run(r.path, m["member"])
+        bs = crackspeed.of_removals(r.lattice(m["seed"]), r.removals(m["member"]), r.spacing)
         # the first crack of a layer grows at nearly the same C (its first break) whatever tau and
         # mu, which is what the theory's "at fixed C / C_th" asks; later branches grow at
         # other C and in the stress left by earlier cracks (their median is kept beside it)
