@@ -98,10 +98,24 @@ def test_accuracy_files_and_columns(acc):
     for r in rows:
         iou = _num(r["iou"])
         assert math.isnan(iou) == r["case"].startswith("n="), r["case"]   # IoU empty across lattices only
-    # the written presets are those the rule picks from the written rows
-    front = [r["case"] for r in rows if r["pareto"] == "True"]
-    assert front and "reference" not in front
-    assert summary["preset_default"] in {r["case"] for r in rows}
+    # the written Pareto column is the front of the written rows (cost wall_s, error ERROR_KEY):
+    # a front row is dominated by no row, every other row with an error by some row; the
+    # reference (error 0 by definition) and rows without an error are never on it
+    key = accuracy.ERROR_KEY
+    pts = [(r, _num(r["wall_s"]), _num(r[key]) if r["group"] != "reference" else math.nan) for r in rows]
+    for r, t, e in pts:
+        dominated = any(t2 <= t and e2 <= e and (t2 < t or e2 < e) for _, t2, e2 in pts if math.isfinite(e2))
+        assert (r["pareto"] == "True") == (math.isfinite(e) and not dominated), r["case"]
+    assert any(r["pareto"] == "True" for r in rows)
+    # the written presets (summary and accuracy.md) are those the rule picks from the written rows
+    typed = [dict(r, wall_s=_num(r["wall_s"]), **{key: _num(r[key])}) for r in rows]
+    chosen = accuracy.presets(typed)
+    assert set(chosen) == {"fast", "default", "accurate"}
+    assert {k: v for k, v in summary.items() if k.startswith("preset_")} == \
+        {f"preset_{k}": v["case"] for k, v in chosen.items()}
+    table = (out / "accuracy.md").read_text().split("## Proposed presets")[1]
+    for k, v in chosen.items():
+        assert f"| {k} | {v['case']} |" in table, k
 
 
 @pytest.mark.slow
@@ -131,7 +145,9 @@ def test_dataset_cost_pieces_on_a_small_lattice():
     rows = dataset_cost.pieces(12, 6.0, R=32, repeats=1, snapshots=2)
     assert {r["what"].split(" (")[0] for r in rows} == {"pixel map", "mask", "mask + PNG", "statistics",
                                                          "writer add", "finalize"}
-    assert all(r["ms"] > 0 and r["n"] == 12 for r in rows)
+    # every row names the lattice and image it timed (a timing itself is not checked: tests never assert time)
+    M = __import__("torchcrack").make_lattice("random", 12, 6.0, 0.5, 0).n_triangles
+    assert all((r["n"], r["triangles"], r["resolution"]) == (12, M, 32) and math.isfinite(r["ms"]) for r in rows)
     lat = __import__("torchcrack").make_lattice("random", 24, 10.0, 0.5, 0)
     assert 0.03 < dataset_cost.synthetic_pattern(lat).mean() < 0.3   # a crack network, not empty or full
 
@@ -144,7 +160,16 @@ def test_dataset_cost_section_of_bench_speed(spd):
     assert list(rows[0]) == dataset_cost.COLUMNS and (out / "dataset.md").stat().st_size > 0
     assert {r["what"].split(" (")[0] for r in rows} >= {"pixel map", "mask", "mask + PNG", "statistics",
                                                          "writer add", "finalize"}
-    assert all(_num(r["ms"]) > 0 for r in rows) and summary["pixel_map_ms"] > 0
+    # the rows time the quick scene's lattice at R = 256, and the summary reports the rows' numbers
+    sc = dataset_cost.QUICK
+    M = __import__("torchcrack").make_lattice("random", sc["n"], sc["L"], 0.5, 0).n_triangles
+    assert all((r["n"], r["triangles"], r["resolution"]) == (str(sc["n"]), str(M), "256") for r in rows)
+    names = {r["what"].split(" (")[0]: _num(r["ms"]) for r in rows}
+    assert len(names) == len(rows)
+    for what, ms in names.items():
+        assert summary["_".join(what.replace("+", " ").split()) + "_ms"] == pytest.approx(ms, abs=0.006), what
+    table = (out / "dataset.md").read_text()
+    assert all(f"| {r['what']} | {sc['n']} | {M} | 256 |" in table for r in rows)
     lat = __import__("torchcrack").make_lattice("random", 24, 10.0, 0.5, 0)
     frac = dataset_cost.synthetic_pattern(lat).mean()
     assert 0.03 < frac < 0.3                                   # a crack network, not an empty or a full mask

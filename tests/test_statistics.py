@@ -133,12 +133,40 @@ def test_snapshot_measures(lat):
     total = lat.tri_area.sum()
     assert st["crack_area_fraction"] == pytest.approx(lat.tri_area[broken].sum() / total)
     assert st["n_cells"] == 2 and sum(st["cell_areas"]) == pytest.approx(total - lat.tri_area[broken].sum())
-    a = np.array(st["cell_areas"])
-    assert st["area_cv"] == pytest.approx(a.std() / a.mean()) and st["area_median"] == pytest.approx(np.median(a))
+    # cell areas against an independent computation: the cut at x = 6 puts every unbroken
+    # triangle in the cell of its centroid's side, each triangle's area by the shoelace formula
+    left, right = cut_cells(lat, broken, [6.0])
+    assert st["cell_areas"] == pytest.approx(sorted([left, right], reverse=True), rel=1e-12)
     # slip: a quarter of the layer's width
     assert st["slipping_fraction"] == pytest.approx(0.25, abs=0.05)
     assert st["sticky_area"] == pytest.approx(total * (1 - st["slipping_fraction"]))
     assert set(S.SCALARS) <= set(st)
+
+
+def shoelace(lat):
+    """(M,) triangle areas from the vertex coordinates, 1/2 |x1 (y2 - y3) + x2 (y3 - y1) + x3 (y1 - y2)|."""
+    x, y = lat.points[lat.triangles, 0], lat.points[lat.triangles, 1]
+    return 0.5 * np.abs(x[:, 0] * (y[:, 1] - y[:, 2]) + x[:, 1] * (y[:, 2] - y[:, 0]) + x[:, 2] * (y[:, 0] - y[:, 1]))
+
+
+def cut_cells(lat, broken, xs):
+    """Areas of the strips between vertical cuts at xs: unbroken triangles by their centroid's x."""
+    strip = np.searchsorted(np.asarray(xs), lat.points[lat.triangles].mean(1)[:, 0])
+    return [float(shoelace(lat)[~broken & (strip == k)].sum()) for k in range(len(xs) + 1)]
+
+
+def test_area_statistics_against_shoelace_areas_of_known_strips(lat):
+    """Three strips of unequal widths (about 4, 5 and 3 of 12): their mean, median and coefficient
+    of variation from areas summed independently of the package (shoelace, strip by centroid)."""
+    xs = [4.0, 9.0]
+    broken = cut(lat, [((x, -1.0), (x, 13.0)) for x in xs])
+    st = S.snapshot(lat, broken, None)
+    a = np.array(cut_cells(lat, broken, xs))
+    assert st["n_cells"] == 3 and st["n_fragments"] == 0
+    assert st["area_mean"] == pytest.approx(a.mean(), rel=1e-12)
+    assert st["area_median"] == pytest.approx(np.median(a), rel=1e-12)
+    assert st["area_cv"] == pytest.approx(a.std() / a.mean(), rel=1e-9)       # population std (ddof 0)
+    assert 0.1 < st["area_cv"] < 0.3                                           # widths 4, 5, 3: cv 0.20
 
 
 def test_fragments_are_not_cells(lat):
