@@ -52,17 +52,24 @@ def test_cross_gives_four_cells_and_one_degree_4_junction(lat):
     assert (net.degree[net.outside] == 3).sum() == 4
 
 
-def test_crosses_on_many_lattices_are_resolved_as_one_junction():
-    """The crossing point is where four grown regions meet; on a random lattice it may resolve into
-    two triple points a few spacings apart, which merge = 2.5 a groups into one junction."""
+def crosses(merge: float = 2.5) -> list[tuple]:
+    """Interior junction degrees of 24 crosses (n = 24 and 40, 12 seeds) with junctions merged
+    within ``merge`` lattice spacings (docs/statistics.md, Resolution, counts those that are (4,))."""
     found = []
     for seed in range(12):
         for n in (24, 40):
             lat = make_lattice("random", n, 12.0, 0.5, seed)
             x, y = 6.0 + 0.1 * seed, 6.0 - 0.07 * seed
             st = S.cells(lat, cut(lat, [((x, -1.0), (x, 13.0)), ((-1.0, y), (13.0, y))]))
-            net = S.network(lat, st.labels, st.n_cells)
+            net = S.network(lat, st.labels, st.n_cells, merge=merge * S.spacing(lat))
             found.append(tuple(net.degree[~net.outside].tolist()))
+    return found
+
+
+def test_crosses_on_many_lattices_are_resolved_as_one_junction():
+    """The crossing point is where four grown regions meet; on a random lattice it may resolve into
+    two triple points a few spacings apart, which merge = 2.5 a groups into one junction."""
+    found = crosses()
     assert sum(f == (4,) for f in found) >= 22, found        # measured: 23 of 24
 
 
