@@ -228,3 +228,28 @@ def test_e1_of_uniform_isotropic_shrink(small_lattice):
     # zero displacement: e1 = kappa C^2 / 2
     val0 = e1(op.strain(torch.zeros_like(X)), torch.tensor([C], dtype=f64), torch.tensor([1.0], dtype=f64))
     assert torch.allclose(val0, torch.full_like(val0, C * C / 2))
+
+
+def test_jacobi_diagonal_is_kept_only_while_the_mask_is_unchanged(small_lattice):
+    """The kept 1/diag K is that of the mask it is given: the same tensor unmodified gives the
+    same tensor back; a new mask, or the same one changed in place, gives the diagonal of
+    the dense K assembled for it."""
+    op = operator.build(small_lattice)
+    mu = torch.tensor([1.0, 0.5], dtype=torch.float64)
+    pre = precond.JacobiPreconditioner(op, mu)
+    alive = torch.ones(2, small_lattice.n_triangles, dtype=torch.bool)
+
+    def dense_inverse_diagonal(a):
+        return torch.stack([1.0 / torch.from_numpy(stiffness.assemble(op, float(mu[b]), a[b].numpy()).diagonal())
+                            for b in range(2)], dim=1)
+
+    first = pre.apply(alive)
+    assert pre.apply(alive) is first
+    assert torch.allclose(first, dense_inverse_diagonal(alive), rtol=1e-12)
+    alive[1, :5] = False                                           # in place, as a removal would not be
+    changed = pre.apply(alive)
+    assert changed is not first and torch.allclose(changed, dense_inverse_diagonal(alive), rtol=1e-12)
+    assert not torch.equal(changed[:, 1], first[:, 1]) and torch.equal(changed[:, 0], first[:, 0])
+    other = alive.clone()
+    other[0, 7] = False
+    assert torch.allclose(pre.apply(other), dense_inverse_diagonal(other), rtol=1e-12)
