@@ -222,24 +222,6 @@ def test_full_disk_is_one_line_and_the_checkpoint_stays_usable(sweep, tmp_path, 
     assert faults._seen == {}
 
 
-def test_sigterm_writes_a_checkpoint_first(tmp_path):
-    """One long segment (checkpoint_seconds = 600) cut by SIGTERM: the state reached is saved."""
-    (tmp_path / "c.toml").write_text(SWEEP.replace("checkpoint_seconds = 0.3", "checkpoint_seconds = 600.0")
-                                     .replace("C_end = 1.3", "C_end = 20.0").replace("dt_max = 0.005", "dt_max = 0.002"))
-    out = tmp_path / "term"
-    p = _cli("run", str(tmp_path / "c.toml"), "--out", str(out))
-    deadline = time.monotonic() + 120
-    while runlock.read(out) is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    time.sleep(1.5)
-    p.send_signal(signal.SIGTERM)
-    _, err = p.communicate(timeout=120)
-    assert p.returncode == 128 + signal.SIGTERM and "terminated" in err
-    ck = checkpoint.load(out / "checkpoints" / "chunk000.pt")
-    assert ck is not None and not ck["done"] and float(ck["state"]["C"].max()) > 0   # mid-segment state saved
-    assert runstatus.read(out).state == "interrupted" and not (out / "run.lock").exists()
-
-
 def test_checkpoint_keeps_the_previous_and_loads_weights_only(tmp_path):
     p = tmp_path / "c.pt"
     st = tc.State.initial(2, 5, 4, 1e-3)

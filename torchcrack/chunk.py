@@ -119,10 +119,14 @@ def advance(cfg, chunk: Chunk, ckpt: dict | None, seconds: float, stop=None,
 
     limit = faults.segment_passes()
 
+    def stopped() -> bool:
+        return stop is not None and stop.is_set()
+
     def halt(st) -> bool:
         passes[0] += 1
+        faults.hold("pass", stopped)
         due = passes[0] > limit if limit else time.monotonic() >= end
-        return bool(interrupt) or (passes[0] > 1 and (due or (stop is not None and stop.is_set())))
+        return bool(interrupt) or (passes[0] > 1 and (due or stopped()))
 
     rec = _Collect()
     faults.point("segment")

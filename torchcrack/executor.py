@@ -108,6 +108,14 @@ def _ignore_sigint():
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def dask_setup(worker) -> None:
+    """Dask preload of the LocalCluster's worker processes (``preload=[this module]``): they
+    too leave Ctrl-C to the driver. Left to Python's default handler, SIGINT ends a worker's
+    event loop with KeyboardInterrupt: the worker dies with its segment, its tasks wait for a
+    worker that never comes, and the driver with them. Runs in the worker's main thread."""
+    _ignore_sigint()
+
+
 class Pool(Executor):
     """``workers`` spawned processes (fork after torch/OpenMP start-up is unsafe), one slot each.
 
@@ -228,7 +236,7 @@ class Dask(Executor):
 
     _ids = itertools.count()
 
-    def __init__(self, scheduler: str = "", workers: int = 1, threads: int = 1):
+    def __init__(self, scheduler: str = "", workers: int = 1):
         try:
             from distributed import Client, LocalCluster
         except ImportError:
@@ -237,8 +245,9 @@ class Dask(Executor):
         if scheduler:
             self.client = Client(scheduler)
         else:
+            # worker processes in this process group: Ctrl-C reaches them too (see dask_setup)
             self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None)
+                                        dashboard_address=None, preload=[__name__])
             self.client = Client(self.cluster)
         self.stop = _DaskStop(f"torchcrack-stop-{time.time_ns()}-{next(self._ids)}")
         self.capacity = max(1, sum(self.client.nthreads().values()))
@@ -286,10 +295,11 @@ class Dask(Executor):
                 self.cluster.close()
 
 
-def make(kind: str, workers: int = 1, scheduler: str = "", threads: int = 1) -> Executor:
-    """The executor ``[run] executor`` names."""
+def make(kind: str, workers: int = 1, scheduler: str = "") -> Executor:
+    """The executor ``[run] executor`` names. (``[run] threads`` is set by each task,
+    :func:`torchcrack.chunk.advance`, in whatever process it runs.)"""
     if kind == "dask":
-        return Dask(scheduler, workers, threads)
+        return Dask(scheduler, workers)
     if kind != "local":
         raise ValueError(f"run.executor must be one of {EXECUTORS}, got {kind!r}")
     return InProcess() if workers <= 1 else Pool(workers)

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import os
 import signal
+import time
+from pathlib import Path
+from typing import Callable
 
 ENV = "TORCHCRACK_FAULT"
 _seen: dict[str, int] = {}
@@ -43,3 +46,29 @@ def segment_passes() -> int | None:
     spec = os.environ.get(SEGMENT_ENV)
     return int(spec) if spec else None
 
+
+
+HOLD_ENV = "TORCHCRACK_HOLD"
+
+
+def hold(name: str, until: Callable[[], bool], limit: float = 120.0) -> None:
+    """``TORCHCRACK_HOLD=NAME:K:DIR``: the K-th passage through hold point NAME of each process
+    writes ``DIR/<pid>`` and waits there until ``until()`` (the stop token) or ``limit`` s.
+
+    So a test signals a run at a known pass of a segment in flight (one a pool or Dask
+    worker runs) and the segment cannot finish on its own first, on a fast machine or a slow
+    one. Unset (always, outside tests) a hold costs a dict look-up."""
+    spec = os.environ.get(HOLD_ENV)
+    if not spec:
+        return
+    want, k, where = spec.split(":", 2)
+    if want != name:
+        return
+    key = "hold:" + name
+    _seen[key] = _seen.get(key, 0) + 1
+    if _seen[key] != int(k):
+        return
+    Path(where, str(os.getpid())).touch()
+    deadline = time.monotonic() + limit
+    while not until() and time.monotonic() < deadline:
+        time.sleep(0.05)

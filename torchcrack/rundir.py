@@ -103,7 +103,10 @@ class _Signals:
             raise Terminated(f"signal {signum}") if signum == signal.SIGTERM else KeyboardInterrupt()
         self.got = signum
         if self.token is not None:
-            self.token.set()
+            # from another thread: a pool's token is a manager proxy and Dask's a
+            # distributed.Event, whose calls must not run inside one this thread was making
+            # when the signal came (the connection would be shared, or a lock held)
+            threading.Thread(target=self.token.set, name="torchcrack-stop", daemon=True).start()
 
     def __exit__(self, *exc):
         for s, h in self.previous.items():
@@ -254,8 +257,7 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
 
     by_index = {c.index: c for c in chunks}
     try:
-        with _Signals() as sig, executor_mod.make(cfg.run.executor, cfg.run.workers, cfg.run.scheduler,
-                                                   cfg.run.threads) as ex:
+        with _Signals() as sig, executor_mod.make(cfg.run.executor, cfg.run.workers, cfg.run.scheduler) as ex:
             sig.token = ex.stop
             if isinstance(ex, executor_mod.InProcess):
                 ex.listener = tell
