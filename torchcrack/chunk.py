@@ -16,14 +16,13 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-import numpy as np
 import torch
 
 from . import checkpoint, faults
 from .lattice import Lattice, make_lattice
 from .operator import StrainOperator, build
 from .state import Layers
-from .stepping import simulate
+from .stepping import MemoryRecorder, simulate
 
 
 @dataclass(frozen=True)
@@ -61,27 +60,6 @@ def _operator(cfg, seed: int) -> StrainOperator:
         _cache.clear()
         _cache[key] = build(lattice_of(cfg.lattice, seed), cfg.run.settings().torch_dtype)
     return _cache[key]
-
-
-class _Collect:
-    """Recorder keeping series tables and snapshots in the order they come."""
-
-    def __init__(self):
-        self.tables: list[dict] = []
-        self.snaps: list[tuple[int, dict]] = []
-        self.removed: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []    # (local, triangle, C) per pass
-
-    # copies: the arrays the stepper hands over may be views of tensors (tensor.numpy()), and
-    # they travel on after the segment (pickled to the driver); a view pickled from a pool
-    # process was seen to carry freed memory in the last snapshot of a segment
-    def rows(self, table):
-        self.tables.append({k: np.array(v, copy=True) for k, v in table.items()})
-
-    def snapshot(self, local, data):
-        self.snaps.append((int(local), {k: np.array(v, copy=True) for k, v in data.items()}))
-
-    def removals(self, member, triangle, C):
-        self.removed.append((np.array(member, copy=True), np.array(triangle, copy=True), np.array(C, copy=True)))
 
 
 def advance(cfg, chunk: Chunk, ckpt: dict | None, seconds: float, stop=None,
@@ -128,7 +106,7 @@ def advance(cfg, chunk: Chunk, ckpt: dict | None, seconds: float, stop=None,
         due = passes[0] > limit if limit else time.monotonic() >= end
         return bool(interrupt) or (passes[0] > 1 and (due or stopped()))
 
-    rec = _Collect()
+    rec = MemoryRecorder(copy=True)        # its arrays are pickled to the driver
     faults.point("segment")
     res = simulate(_operator(cfg, chunk.seed), layers, settings, state=state, recorder=rec,
                    progress=tell, stop=halt)
@@ -137,7 +115,8 @@ def advance(cfg, chunk: Chunk, ckpt: dict | None, seconds: float, stop=None,
     return dict(chunk=chunk.index, state=checkpoint.state_dict(res.state), status=status,
                 done=all(s != "incomplete" for s in status),
                 segment=(ckpt["segment"] + 1) if ckpt is not None else 1,
-                rows=rec.tables, snapshots=rec.snaps, removals=rec.removed, **(dict(interrupt=interrupt[0]) if interrupt else {}))
+                rows=rec.chunks, snapshots=[(int(local), d) for local, shots in rec.snaps.items() for d in shots],
+                removals=rec.removed, **(dict(interrupt=interrupt[0]) if interrupt else {}))
 
 
 def progress_of(st, n_targets: int) -> tuple[float, int, int]:

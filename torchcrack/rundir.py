@@ -46,7 +46,7 @@ import torch
 
 from . import (__version__, atomic, checkpoint, chunk as chunk_mod, config as config_mod, dataset,
                executor as executor_mod, faults, runfiles, runlock)
-from .chunk import Chunk, lattice_of
+from .chunk import Chunk
 
 # keys that say how a run is executed, not what it computes: they may change on resume
 HOW_KEYS = {"run.executor", "run.scheduler", "run.threads", "run.checkpoint_seconds", "run.name"}
@@ -261,9 +261,12 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
             sig.token = ex.stop
             if isinstance(ex, executor_mod.InProcess):
                 ex.listener = tell
-            for k, seed in enumerate(seeds):
-                lat = lattice_of(cfg.lattice, seed)
-                if k == 0:
+            # built by the snapshot writer, which keeps one seed's (memory stays flat): in
+            # reverse, so that it keeps the first seed's, whose snapshots come first; every
+            # file is written here, before any chunk runs, for readers of an unfinished run
+            for seed in reversed(seeds):
+                lat = snaps.lattice(seed)
+                if seed == seeds[0]:
                     runfiles.save_lattice(out / "lattice.npz", lat)
                 if len(seeds) > 1:
                     runfiles.save_lattice(out / f"lattice_seed{seed}.npz", lat)
@@ -288,11 +291,12 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
                 c = by_index[k]
                 ex.progress().pop(k, None)         # the segment's end is newer than its reports
                 interrupt = interrupt or res.pop("interrupt", None)
-                _record(out, c, res, snaps)
-                if res["done"]:
-                    results.update(chunk_mod.results(c, res))
-                    summary[k] = (C_end * len(c.members), sum(r["n_broken_final"] for r in
-                                  chunk_mod.results(c, res).values()), len(c.members))
+                finished = chunk_mod.results(c, res) if res["done"] else None
+                _record(out, c, res, snaps, finished)
+                if finished is not None:
+                    results.update(finished)
+                    summary[k] = (C_end * len(c.members), sum(r["n_broken_final"] for r in finished.values()),
+                                  len(c.members))
                     del ckpts[k]
                     runfiles.write_members(out, members, results)
                     manifest.update(chunks=dict(total=len(chunks), done=len(chunks) - len(ckpts)))
@@ -358,8 +362,9 @@ def _finish_dataset(out: Path, cfg: config_mod.Config, members: list[dict], resu
             manifest.update(status="failed", error=f"dataset: {type(e).__name__}: {e}")
 
 
-def _record(out: Path, c: Chunk, res: dict, snaps: runfiles.Snapshots) -> None:
-    """Write one segment: its rows, its snapshots, then its checkpoint (the commit point)."""
+def _record(out: Path, c: Chunk, res: dict, snaps: runfiles.Snapshots, finished: dict | None) -> None:
+    """Write one segment: its rows, its snapshots, then its checkpoint (the commit point).
+    ``finished``: the chunk's :func:`chunk.results` when its last segment, else None."""
     part = runfiles.series_part(out, c.index)
     rows, shots, removed = res.pop("rows"), res.pop("snapshots"), res.pop("removals")
     res["series_bytes"] = runfiles.append_rows(part, c, rows)
@@ -369,8 +374,8 @@ def _record(out: Path, c: Chunk, res: dict, snaps: runfiles.Snapshots) -> None:
     runfiles.write_removals(out, c, removed, (res["state"]["broke_step"] >= 0).sum(-1).numpy())
     res["members"] = [m["member"] for m in c.members]
     payload = res
-    if res["done"]:                  # a finished chunk keeps its results, not its state
+    if finished is not None:         # a finished chunk keeps its results, not its state
         payload = dict(chunk=res["chunk"], done=True, status=res["status"], members=res["members"],
-                       series_bytes=res["series_bytes"], segment=res["segment"], results=chunk_mod.results(c, res))
+                       series_bytes=res["series_bytes"], segment=res["segment"], results=finished)
     checkpoint.save(runfiles.checkpoint_path(out, c.index), payload)
     faults.point("checkpoint-saved")

@@ -53,7 +53,8 @@ class Snapshots:
         self.writers: dict[int, dataset.Writer] = {}
         self.data = dataset.wanted(cfg)
 
-    def _lattice(self, seed: int) -> Lattice:
+    def lattice(self, seed: int) -> Lattice:
+        """Seed's lattice, built here once while it is the last seed asked for."""
         if seed not in self.lattices:             # one seed at a time: memory stays flat
             self.lattices.clear()
             self.writers.clear()
@@ -61,7 +62,7 @@ class Snapshots:
         return self.lattices[seed]
 
     def _writer(self, seed: int) -> dataset.Writer:
-        lat = self._lattice(seed)
+        lat = self.lattice(seed)
         if seed not in self.writers:
             ds = self.cfg.dataset
             self.writers[seed] = dataset.Writer(self.out / "dataset", lat, ds.resolution, ds.fields,
@@ -79,7 +80,7 @@ class Snapshots:
         with atomic.replace(path, "wb") as f:
             np.savez_compressed(f, **stacked)
         if self.cfg.run.images:
-            lat = self._lattice(m["seed"])
+            lat = self.lattice(m["seed"])
             C = float(data["C"])
             title = (f"member {m['member']}: C = {C:.3f}   mu = {m['mu']:g}, tau = {m['tau']:g}, "
                      f"Cs = {m['Cs']:g}, L = {lat.params['L']:.4g}, n = {lat.params['n']}, "

@@ -172,20 +172,29 @@ def _record_removals(rec, rows: torch.Tensor, victim: torch.Tensor, C: torch.Ten
 
 @dataclass
 class MemoryRecorder:
-    """Keeps series rows and snapshots in memory (the default of :func:`simulate`)."""
+    """Keeps series rows and snapshots in memory (the default of :func:`simulate`).
+
+    ``copy``: keep copies of the arrays handed over, which may be views of the stepper's
+    tensors (``tensor.numpy()``); wanted where they travel on after the call (a segment's
+    results pickled from a pool process to the driver: a view was seen there to carry freed
+    memory in a segment's last snapshot)."""
 
     chunks: list = field(default_factory=list)
     snaps: dict = field(default_factory=dict)
     removed: list = field(default_factory=list)
+    copy: bool = False
+
+    def _keep(self, a):
+        return np.array(a, copy=True) if self.copy else a
 
     def rows(self, table):
-        self.chunks.append(table)
+        self.chunks.append({k: self._keep(v) for k, v in table.items()} if self.copy else table)
 
     def snapshot(self, member, data):
-        self.snaps.setdefault(member, []).append(data)
+        self.snaps.setdefault(member, []).append({k: self._keep(v) for k, v in data.items()} if self.copy else data)
 
     def removals(self, member, triangle, C):
-        self.removed.append((member, triangle, C))
+        self.removed.append((self._keep(member), self._keep(triangle), self._keep(C)))
 
     def removal_table(self) -> dict[str, np.ndarray]:
         """Every removal in order: member (R,), triangle (R,), C (R,)."""
