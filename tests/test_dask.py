@@ -73,6 +73,24 @@ def test_a_killed_worker_leaves_no_gap(baseline, tmp_path):
     assert _without_how(_files(out)) == want
 
 
+def test_dask_tasks_run_with_the_configured_torch_threads(baseline):
+    """``[run] threads`` reaches a Dask worker: each task (chunk.advance) sets it in the thread that
+    runs the worker's tasks (OpenMP's thread count is per thread: the worker's event loop keeps 1)."""
+    import torch
+    from torchcrack import chunk, executor
+    cfg, _ = baseline
+    cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, threads=2))
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        threads = lambda: client.submit(torch.get_num_threads, pure=False).result()   # noqa: E731
+        assert threads() != 2                   # a worker of one thread: 1 unless a task sets it
+        with executor.make("dask", 1, cluster.scheduler_address) as ex:
+            ex.submit(0, chunk.advance, cfg, chunk.plan(cfg.members(), 3)[0], None, 0.0)
+            (key, res), = list(ex.completed())
+        assert key == 0 and res["segment"] == 1 and not res["done"]
+        assert threads() == 2
+
+
 def test_missing_dask_is_a_clear_error(monkeypatch):
     import builtins
     from torchcrack import executor

@@ -146,6 +146,7 @@ def test_killed_four_times_then_resumed_is_byte_identical(sweep):
         _, err = p.communicate(timeout=300)
         assert p.returncode == 0, err
     assert runstatus.read(out).state == "complete"
+    # either way (killed, or finished before the kill), the files are the uninterrupted run's
     a, b = _files(whole), _files(out)
     assert a.keys() == b.keys()
     for k in a:
