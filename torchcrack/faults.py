@@ -3,7 +3,8 @@
 ``TORCHCRACK_FAULT=NAME:K`` makes the K-th (1-based) passage through :func:`point` NAME
 SIGKILL its own process: a kill at a known moment (between a checkpoint's temporary
 file and its rename, between a segment's rows and its checkpoint, ...), which a kill
-from outside can hit only by chance. Unset (always, outside tests) a point costs a dict look-up.
+from outside can hit only by chance; :func:`hold` likewise parks a segment at a known pass
+until a signal's stop token comes. Unset (always, outside tests) a point costs a dict look-up.
 """
 from __future__ import annotations
 
@@ -45,7 +46,6 @@ def segment_passes() -> int | None:
     run on a fast machine and a slow one (unset outside tests: segments are timed)."""
     spec = os.environ.get(SEGMENT_ENV)
     return int(spec) if spec else None
-
 
 
 HOLD_ENV = "TORCHCRACK_HOLD"
