@@ -16,6 +16,10 @@ same checkpoint.
   ``[run] scheduler`` (``tcp://host:8786``), or on a ``LocalCluster`` of ``workers``
   processes with one thread each when no address is given. Dask reruns a task whose
   worker died; a task that still fails (``KilledWorker``) is resubmitted by the driver.
+
+Pool and LocalCluster processes ignore SIGINT: a Ctrl-C, sent to the whole process group,
+reaches the driver alone, which sets ``stop``; each running segment then ends at its next
+pass and comes back to be checkpointed.
 """
 from __future__ import annotations
 
