@@ -58,7 +58,7 @@ def _cli(*args, fault: str | None = None, **kw):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")     # shared with test_resume_signals
 def sweep(tmp_path_factory):
     root = tmp_path_factory.mktemp("sweep")
     (root / "c.toml").write_text(SWEEP)
