@@ -326,6 +326,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
     failures: dict[int, Failure] = {}
     solves = 0
     arange_B = torch.arange(B)
+    refreshes_seen = -1             # relax.precond.refreshes when factor_base was last compared
     t0 = time.perf_counter()
 
     while True:
@@ -419,9 +420,13 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
                                  "e1": e1[b].numpy(), "slipping": tr.slipping[b].numpy(),
                                  "u": tr.u[b].numpy(), "w": tr.w[b].numpy()})
         relax.update(accept, tr.iterations, remove, victim, st.alive)
-        folded = getattr(relax.precond, "folded", None)       # the factor preconditioner's refactors
-        if folded is not None and not torch.equal(folded, st.factor_base):
-            st = st.set(factor_base=folded.clone())
+        # the factor preconditioner's refactors: folded changes only in a refresh, so it is
+        # compared once (a continued relaxation's earlier refreshes) and after each refresh
+        refreshes = getattr(relax.precond, "refreshes", None)
+        if refreshes is not None and refreshes != refreshes_seen:
+            refreshes_seen = refreshes
+            if not torch.equal(relax.precond.folded, st.factor_base):
+                st = st.set(factor_base=relax.precond.folded.clone())
         if progress is not None:
             progress(st)
 
@@ -502,12 +507,6 @@ LOCATE = {"bisection": _halve, "interpolation": _interpolate}
 SETTINGS_RULES = (rules.C_END, rules.DT_MAX, rules.DT_MIN, rules.DT_GROWTH, rules.CG_TOL, rules.CG_MAX_ITER,
                   rules.REFACTOR_ITERS, rules.SLIP_ITERS, rules.SNAPSHOTS, relaxation.RULE, rules.DTYPE,
                   precond.RULE, cg.RULE, rules.one_of("locate", LOCATE), solvers.RULE, solvers.INSTALLED_RULE)
-
-
-def _retry_dt(locate: str, e1_old: torch.Tensor, e1_new: torch.Tensor, cand: torch.Tensor,
-              dt_try: torch.Tensor, dt_min: torch.Tensor) -> torch.Tensor:
-    """dt of the retry of a trial with several candidates, by the rule named ``locate``. (B,) each; e1, cand (B, M)."""
-    return LOCATE[locate](e1_old, e1_new, cand, dt_try, dt_min)
 
 
 @dataclass(frozen=True)
