@@ -234,6 +234,8 @@ _FIXED = dict(mu=1.0, tau=0.01, Cs=0.5)
      lambda: design.random_design(0, 1, {"tau": design.Range(0.0, 0.5, True)}, _FIXED)),
     ("sweep", "mu", "{min = 0.0, max = 1.0}", lambda: design.random_design(0, 1, {"mu": design.Range(0.0, 1.0)}, _FIXED)),
     ("sweep", "Cs", '{min = 0.1, max = nan}', lambda: design.random_design(0, 1, {"Cs": design.Range(0.1, math.nan)}, _FIXED)),
+    # numbers spelled as strings are not numbers (float("5") would pass them, and "{:g}" then crash)
+    ("sweep", "Cs", '{min = "5", max = "10"}', lambda: design.random_design(0, 1, {"Cs": design.Range("5", "10")}, _FIXED)),
     ("dataset", "resolution", "4", lambda: dataset.Writer(Path("unused"), None, 4)),
     ("dataset", "fields", '["e1", "pressure"]', lambda: dataset.Writer(Path("unused"), None, 64, ("e1", "pressure"))),
     ("dataset", "fields", '["e1", "e1"]', lambda: dataset.Writer(Path("unused"), None, 64, ("e1", "e1"))),
@@ -249,5 +251,4 @@ def test_one_rule_reported_by_argument_name_and_by_toml_key(table, key, value, a
     with pytest.raises(config.ConfigError) as from_toml:
         config.from_dict(data)
     assert str(from_api.value).split(" must be ")[0] in (key, f"{key}.min", f"{key}.max"), from_api.value
-    assert str(from_toml.value) == f"[{table}] {from_api.value}"
     assert str(from_toml.value) == f"[{table}] {from_api.value}"

@@ -12,6 +12,7 @@ takes the object holding both (a :class:`~torchcrack.Settings`) as its second ar
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable
 
@@ -55,7 +56,8 @@ def check_all(rules: Iterable[Rule], owner: Any, where: Callable[[str], str] = l
 
 
 def _finite(v) -> bool:
-    return not isinstance(v, bool) and math.isfinite(float(v))
+    # a real number, not one spelled as a string (float("0.1") would let "0.1" through)
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _integer(v) -> bool:
