@@ -27,3 +27,16 @@ def rejects(tmp_path, capsys):
         assert not out.exists()
 
     return check
+
+
+@pytest.fixture(scope="session")
+def sweep(tmp_path_factory):
+    """The uninterrupted run of resume_sweep.SWEEP, made once per session for every test that
+    compares a killed or signalled run with it: (root holding c.toml, its run directory)."""
+    from resume_sweep import SWEEP
+    from torchcrack.cli import main
+    root = tmp_path_factory.mktemp("sweep")
+    (root / "c.toml").write_text(SWEEP)
+    out = root / "whole"
+    assert main(["run", str(root / "c.toml"), "--out", str(out), "--quiet"]) == 0
+    return root, out

@@ -18,33 +18,7 @@ import torchcrack as tc
 from torchcrack import checkpoint, config, rundir, runlock, runstatus, solvers, tables
 from torchcrack.cli import main
 
-# a 2x2x2 sweep, chunks of 3 (3 + 3 + 2 layers), short segments so that a kill lands mid-chunk
-SWEEP = """
-[lattice]
-n = 10
-L = 10.0
-[run]
-C_end = 1.3
-dt_max = 0.005
-snapshots = [1.15, 1.3]
-batch_size = 3
-checkpoint_seconds = 0.3
-[sweep]
-mu = [1.0, 0.3]
-tau = [0.01, 0.05]
-Cs = [0.5, 0.3]
-"""
-
-
-def _files(out: Path) -> dict[str, bytes]:
-    """Every output file but the manifest (times, pids, resumes); the dataset card less the
-    line quoting the command that made the run (provenance, like the manifest)."""
-    files = {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*"))
-             if p.is_file() and p.name != "manifest.json"}
-    if "dataset/README.md" in files:
-        files["dataset/README.md"] = b"\n".join(l for l in files["dataset/README.md"].split(b"\n")
-                                                if b"the resolved config of the run" not in l)
-    return files
+from resume_sweep import SWEEP, _files  # noqa: E402  (the uninterrupted sweep: conftest.sweep)
 
 
 def _cli(*args, fault: str | None = None, **kw):
@@ -56,15 +30,6 @@ def _cli(*args, fault: str | None = None, **kw):
         env["TORCHCRACK_FAULT"] = fault
     return subprocess.Popen([sys.executable, "-m", "torchcrack", *args, "--quiet"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
-
-
-@pytest.fixture(scope="session")     # shared with test_resume_signals
-def sweep(tmp_path_factory):
-    root = tmp_path_factory.mktemp("sweep")
-    (root / "c.toml").write_text(SWEEP)
-    out = root / "whole"
-    assert main(["run", str(root / "c.toml"), "--out", str(out), "--quiet"]) == 0
-    return root, out
 
 
 @pytest.mark.parametrize("solver", [

@@ -18,7 +18,7 @@ import pytest
 import torch
 
 from torchcrack import runstatus
-from test_resume import SWEEP, _files, sweep  # noqa: F401  (sweep: the uninterrupted run, a fixture)
+from resume_sweep import SWEEP, _files  # noqa: F401  (the uninterrupted run: conftest.sweep)
 
 CASES = [                        # executor, workers, signal; the first is quick, the rest start processes
     ("local", 1, "term"),
@@ -50,7 +50,7 @@ def _steps(path) -> tuple[int, torch.Tensor]:
 
 
 @pytest.mark.parametrize("executor, workers, how", CASES)
-def test_a_signal_checkpoints_the_segments_in_flight(sweep, tmp_path, executor, workers, how):  # noqa: F811
+def test_a_signal_checkpoints_the_segments_in_flight(sweep, tmp_path, executor, workers, how):
     if executor == "dask":
         pytest.importorskip("distributed")
     root, whole = sweep
