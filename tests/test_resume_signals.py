@@ -27,6 +27,9 @@ CASES = [                        # executor, workers, signal; the first is quick
     pytest.param("local", 2, "int", marks=pytest.mark.slow),
     pytest.param("dask", 2, "term", marks=pytest.mark.slow),
     pytest.param("dask", 2, "int", marks=pytest.mark.slow),   # failed before: the workers died of the SIGINT
+    # SIGTERM to the whole group (some batch systems' cancel): the pool's processes die with their
+    # segments, which are not run again on new processes; their last checkpoints (segment 1) stand
+    pytest.param("local", 2, "term-group", marks=pytest.mark.slow),
 ]
 
 
@@ -72,6 +75,8 @@ def test_a_signal_checkpoints_the_segments_in_flight(sweep, tmp_path, executor, 
         assert all(seg == 1 for seg, _ in before.values())
         if how == "term":
             p.send_signal(signal.SIGTERM)
+        elif how == "term-group":
+            os.killpg(p.pid, signal.SIGTERM)
         else:
             os.killpg(p.pid, signal.SIGINT)                    # as Ctrl-C in a terminal
         _, err = p.communicate(timeout=120)
@@ -81,12 +86,16 @@ def test_a_signal_checkpoints_the_segments_in_flight(sweep, tmp_path, executor, 
         except ProcessLookupError:
             pass
         p.communicate()
-    assert p.returncode == (128 + signal.SIGTERM if how == "term" else 130), err
-    assert ("terminated" if how == "term" else "interrupted") in err
+    term = how.startswith("term")
+    assert p.returncode == (128 + signal.SIGTERM if term else 130), err
+    assert ("terminated" if term else "interrupted") in err
     st = runstatus.read(out)
     assert st.state == "interrupted" and st.chunks_done == 0 and not (out / "run.lock").exists()
     for c in chunks:                       # the held segment's checkpoint: later than segment 1's
         seg, steps = _steps(out / "checkpoints" / c)
+        if how == "term-group":            # its process died with it: segment 1 stands
+            assert seg == 1 and (steps == before[c][1]).all(), (c, seg, steps, before[c])
+            continue
         assert seg == 2 and (steps > before[c][1]).all(), (c, seg, steps, before[c])
         assert _steps(out / "checkpoints" / (c + ".prev"))[0] == 1
     r = subprocess.run([sys.executable, "-m", "torchcrack", "run", "--resume", str(out), "--quiet"],

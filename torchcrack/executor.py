@@ -37,6 +37,9 @@ class Executor:
 
     stop: Any
     capacity: int = 1
+    # set by the driver's signal handler: a task whose process is lost from then on comes back
+    # as an error (its last checkpoint stands) instead of being run again on a new process
+    stopping: bool = False
 
     def submit(self, key, fn: Callable, *args) -> None:
         raise NotImplementedError
@@ -189,6 +192,10 @@ class Pool(Executor):
                     result = fut.result()
                 except BrokenProcessPool:          # its process died: rebuild the slot, rerun the task
                     self.lost[key] = self.lost.get(key, 0) + 1
+                    if self.stopping:
+                        self.tasks.pop(key, None)
+                        yield key, RuntimeError(f"task {key} lost its process while stopping")
+                        continue
                     if self.lost[key] > RESUBMITS:
                         self.tasks.pop(key, None)
                         yield key, RuntimeError(f"task {key} lost its process {self.lost[key]} times")
@@ -283,7 +290,8 @@ class Dask(Executor):
                 raise
             except Exception as e:              # KilledWorker and friends: run it again
                 self.lost[key] = self.lost.get(key, 0) + 1
-                if self.lost[key] <= RESUBMITS and type(e).__name__ in ("KilledWorker", "CommClosedError"):
+                if (not self.stopping and self.lost[key] <= RESUBMITS
+                        and type(e).__name__ in ("KilledWorker", "CommClosedError")):
                     fn, args = self.tasks[key]
                     self.submit(key, fn, *args)
                     continue

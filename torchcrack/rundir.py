@@ -83,6 +83,13 @@ def _settings_diff(old: config_mod.Config, new: config_mod.Config) -> list[str]:
     return out
 
 
+def _set_quietly(token) -> None:
+    try:
+        token.set()
+    except Exception:        # its process is gone too (a SIGTERM to the whole group): nobody to tell
+        pass
+
+
 class _Signals:
     """SIGINT / SIGTERM set a flag (and the executor's stop token) instead of unwinding at once:
     the running segments end at their next pass and are checkpointed. A second signal unwinds."""
@@ -90,6 +97,7 @@ class _Signals:
     def __init__(self):
         self.got: int | None = None
         self.token = None
+        self.executor = None
         self.previous: dict = {}
 
     def __enter__(self):
@@ -102,11 +110,13 @@ class _Signals:
         if self.got is not None:
             raise Terminated(f"signal {signum}") if signum == signal.SIGTERM else KeyboardInterrupt()
         self.got = signum
+        if self.executor is not None:
+            self.executor.stopping = True
         if self.token is not None:
             # from another thread: a pool's token is a manager proxy and Dask's a
             # distributed.Event, whose calls must not run inside one this thread was making
             # when the signal came (the connection would be shared, or a lock held)
-            threading.Thread(target=self.token.set, name="torchcrack-stop", daemon=True).start()
+            threading.Thread(target=_set_quietly, args=(self.token,), name="torchcrack-stop", daemon=True).start()
 
     def __exit__(self, *exc):
         for s, h in self.previous.items():
@@ -258,7 +268,7 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
     by_index = {c.index: c for c in chunks}
     try:
         with _Signals() as sig, executor_mod.make(cfg.run.executor, cfg.run.workers, cfg.run.scheduler) as ex:
-            sig.token = ex.stop
+            sig.token, sig.executor = ex.stop, ex
             if isinstance(ex, executor_mod.InProcess):
                 ex.listener = tell
             # built by the snapshot writer, which keeps one seed's (memory stays flat): in
