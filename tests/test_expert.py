@@ -64,6 +64,35 @@ def test_expert_rejects_tau_zero(lat):
         expert.simulate(lat, tau=0.0, C_end=0.01)
 
 
+@pytest.mark.parametrize("key", ["mu", "Cs", "C_end"])
+def test_expert_rejects_non_positive_parameters(lat, key):
+    with pytest.raises(ValueError, match=f"{key} must be > 0"):
+        expert.simulate(lat, **{key: 0.0})
+
+
+def test_agreement_reports_no_branch_when_both_codes_agree_and_a_branch_when_they_do_not():
+    """versus.agreement, whose numbers docs/performance.md quotes: at a tight CG tolerance the two
+    codes are the same run (no branch step, equal counts); at a loose one they part somewhere."""
+    from torchcrack.bench import versus
+    same = versus.agreement(12, 1.1, cg_tol=1e-13)
+    assert same["branch_step"] is None and same["steps"][0] == same["steps"][1]
+    assert all(a == b for a, b in same["broken"].values()) and same["broken"][1.1][0] > 0
+    assert abs(same["first_break_C"][0] - same["first_break_C"][1]) < 1e-9
+    loose = versus.agreement(12, 1.1, cg_tol=1e-2)
+    assert loose["branch_step"] is not None and loose["branch_step"] < loose["steps"][0]
+
+
+def test_batch_vs_alone_checks_each_sampled_layer_against_its_batch_row(monkeypatch):
+    """backends.batch_vs_alone's 'bit for bit' column: True for the real batch, False once a
+    sampled layer alone is run with another tau than its batch row."""
+    from torchcrack.bench import backends
+    kw = dict(n=10, B=2, C_end=1.05, sample=2, pairs=1, say=lambda s: None)
+    assert backends.batch_vs_alone(**kw)[0]["bitwise"] is True
+    of = tc.Layers.of
+    monkeypatch.setattr(backends, "Layers", type("L", (), {"of": staticmethod(lambda mu, tau, Cs: of(mu, tau * 1.5, Cs))}))
+    assert backends.batch_vs_alone(**kw)[0]["bitwise"] is False
+
+
 def test_bench_expert_pairs_is_checked():
     """--pairs belongs to 'bench expert' and must be >= 1 (exit 2, nothing run)."""
     from torchcrack import cli

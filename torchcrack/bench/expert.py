@@ -113,6 +113,9 @@ def simulate(lattice, mu: float = 1.0, tau: float = 0.01, Cs: float = 0.5, C_end
     from sksparse.cholmod import cholesky
     if not tau > 0:
         raise ValueError(f"expert.simulate: tau must be > 0 (no quasi-static cascade here), got {tau!r}")
+    for name, v in (("mu", mu), ("Cs", Cs), ("C_end", C_end)):
+        if not v > 0:                  # NaN fails too
+            raise ValueError(f"expert.simulate: {name} must be > 0, got {v!r}")
     if locate not in ("interpolation", "bisection"):
         raise ValueError(f"expert.simulate: locate must be 'interpolation' or 'bisection', got {locate!r}")
     t0, c0 = time.perf_counter(), time.process_time()

@@ -27,6 +27,7 @@ from . import report
 FULL = dict(n=100, L=10 * math.sqrt(2), C_end=10.0, pairs=2)
 QUICK = dict(n=20, L=10 * math.sqrt(2), C_end=2.0, pairs=1)
 SCENE = dict(mu=1.0, tau=0.01, Cs=0.5)
+CHILD_TIMEOUT_S = 3600           # one whole run in a subprocess; a hung child fails the bench instead of hanging it
 TARGET = 0.6          # torchcrack / expert, CPU time
 CODES = ("torchcrack", "expert")
 COLUMNS = ["pair", "code", "n", "C_end", "cpu_s", "wall_s", "load_start", "load_end", "steps", "solves",
@@ -153,10 +154,10 @@ def _child(code: str, sc: dict) -> dict:
     root = str(Path(__file__).resolve().parents[2])      # this checkout's torchcrack, whatever the cwd
     env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
     proc = subprocess.run([sys.executable, "-m", "torchcrack.bench.versus", code, str(sc["n"]), repr(sc["L"]),
-                           repr(sc["C_end"])], env=env, capture_output=True, text=True)
+                           repr(sc["C_end"])], env=env, capture_output=True, text=True, timeout=CHILD_TIMEOUT_S)
     if proc.returncode != 0:
-        raise RuntimeError(f"bench expert: the {code} run failed (exit {proc.returncode}): "
-                           f"{proc.stderr.strip().splitlines()[-1:]}")
+        last = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise RuntimeError(f"bench expert: the {code} run failed (exit {proc.returncode}): {last}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
