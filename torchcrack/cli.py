@@ -147,13 +147,17 @@ def _cmd_bench(args) -> int:
         if args.which != "expert":
             print("torchcrack: error: --pairs is an option of 'bench expert' only", file=sys.stderr)
             return 2
-        if args.pairs < 1:
-            print(f"torchcrack: error: --pairs must be >= 1, got {args.pairs}", file=sys.stderr)
-            return 2
         extra["pairs"] = args.pairs
+    from .bench.versus import MissingBackend, check_pairs
+    try:
+        if "pairs" in extra:
+            check_pairs(extra["pairs"])
+    except ValueError as e:
+        print(f"torchcrack: error: --{e}", file=sys.stderr)
+        return 2
     try:
         summary = mod.run(out, quick=args.quick, progress=not args.quiet, **extra)
-    except ImportError as e:          # an optional backend the benchmark needs
+    except MissingBackend as e:       # an optional package the benchmark needs
         print(f"torchcrack: error: {e}", file=sys.stderr)
         return 2
     print(_summary(out, summary))

@@ -161,18 +161,27 @@ def _child(code: str, sc: dict) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def check_pairs(pairs) -> None:
+    """Raise ValueError unless ``pairs`` (torchcrack/expert pairs of whole runs) is an integer >= 1."""
+    if isinstance(pairs, bool) or not isinstance(pairs, int) or pairs < 1:
+        raise ValueError(f"pairs must be an integer >= 1, got {pairs!r}")
+
+
+class MissingBackend(ImportError):
+    """An optional package the benchmark needs is not installed (the CLI: one line, exit 2)."""
+
+
 def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, pairs: int | None = None) -> dict:
     """Run the pairs, write expert.csv and expert.md in ``out_dir``; return a summary."""
     from . import expert                                  # noqa: F401 (fail here, not in a child)
     try:
         import sksparse.cholmod  # noqa: F401
     except ImportError as e:
-        raise ImportError("bench expert needs scikit-sparse (CHOLMOD): "
+        raise MissingBackend("bench expert needs scikit-sparse (CHOLMOD): "
                           'pip install "torchcrack[cholmod]" (needs apt-get install libsuitesparse-dev)') from e
     sc = dict(QUICK if quick else FULL)
     if pairs is not None:
-        if pairs < 1:
-            raise ValueError(f"pairs must be >= 1, got {pairs!r}")
+        check_pairs(pairs)
         sc["pairs"] = pairs
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
