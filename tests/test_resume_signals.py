@@ -98,7 +98,16 @@ def test_a_signal_checkpoints_the_segments_in_flight(sweep, tmp_path, executor, 
             continue
         assert seg == 2 and (steps > before[c][1]).all(), (c, seg, steps, before[c])
         assert _steps(out / "checkpoints" / (c + ".prev"))[0] == 1
-    r = subprocess.run([sys.executable, "-m", "torchcrack", "run", "--resume", str(out), "--quiet"],
-                       env=_env(), capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    r = subprocess.Popen([sys.executable, "-m", "torchcrack", "run", "--resume", str(out), "--quiet"],
+                         env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        _, err = r.communicate(timeout=300)
+    finally:                               # a hung resume must not leave its cluster behind
+        try:
+            os.killpg(r.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        r.communicate()
+    assert r.returncode == 0, err
     assert _without_how(_files(out)) == _without_how(_files(whole))
