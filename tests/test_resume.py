@@ -121,6 +121,28 @@ def test_killed_four_times_then_resumed_is_byte_identical(sweep):
     assert man["resumes"][0]["stale_lock"].startswith("writer pid")
 
 
+def test_killed_while_finishing_is_not_complete_and_resumes_byte_identical(sweep, tmp_path):
+    """SIGKILL after the last chunk, before the dataset's tables and the last manifest are
+    written: the directory must not say complete (it said so before the dataset was written),
+    and a resume makes the uninterrupted run's files, with no temporary file left behind."""
+    root, whole = sweep
+    out = tmp_path / "killed"
+    p = _cli("run", str(root / "c.toml"), "--out", str(out), fault="finishing:1")
+    p.communicate(timeout=300)
+    assert p.returncode == -signal.SIGKILL
+    assert runstatus.read(out).state == "interrupted"
+    # what a kill in the middle of an atomic write of a dataset row leaves (seen in CI)
+    rows = out / "dataset" / ".rows"
+    rows.mkdir(parents=True, exist_ok=True)
+    (rows / ".000001.json.x1y2z3.tmp").write_text("{")
+    p = _cli("run", "--resume", str(out))
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    assert runstatus.read(out).state == "complete"
+    a, b = _files(whole), _files(out)
+    assert a.keys() == b.keys() and all(a[k] == b[k] for k in a)
+
+
 def test_resume_refuses_a_changed_config_a_finished_run_and_a_live_writer(sweep, tmp_path, capsys):
     root, whole = sweep
     cfg = str(root / "c.toml")

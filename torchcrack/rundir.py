@@ -208,9 +208,9 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
                 data.get("chunks", {}).get("total"):
             raise FileExistsError(f"run directory {str(out)!r} has finished ({data['status']}); "
                                   "a finished run is never overwritten")
-        for d in (out, out / "snapshots", out / "removals", out / "checkpoints", out / "images"):
-            if d.is_dir():
-                atomic.remove_stale_temporaries(d)
+        # every folder: the dataset's rows, masks and fields are written atomically too
+        for d in [out, *sorted(p for p in out.rglob("*") if p.is_dir())]:
+            atomic.remove_stale_temporaries(d)
         for d in ("snapshots", "removals", "checkpoints") + (("images",) if stored.run.images else ()):
             (out / d).mkdir(exist_ok=True)
         note = dict(at=_now(), pid=os.getpid(), host=runlock.host(), previous_status=data.get("status"))
@@ -331,8 +331,10 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
             for p in (runfiles.checkpoint_path(out, c.index), checkpoint.previous_of(runfiles.checkpoint_path(out, c.index))):
                 p.unlink(missing_ok=True)
         (out / "checkpoints").rmdir()
-        manifest.update(status="complete" if not failed else "failed",
-                        error=None if not failed else f"members {failed} failed: {results[failed[0]]['status']}")
+        # written by _finish, after the dataset's tables: a kill while they are written must not
+        # leave a manifest that says "complete" beside a half-written dataset
+        ended = dict(status="complete" if not failed else "failed",
+                     error=None if not failed else f"members {failed} failed: {results[failed[0]]['status']}")
     except KeyboardInterrupt as e:
         _finish(out, asked, members, results, manifest, t0, status="interrupted",
                 error=f"{type(e).__name__}: {e}".rstrip(": "))
@@ -344,7 +346,7 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
     except BaseException as e:
         _finish(out, asked, members, results, manifest, t0, status="failed", error=f"{type(e).__name__}: {e}")
         raise
-    _finish(out, asked, members, results, manifest, t0)
+    _finish(out, asked, members, results, manifest, t0, **ended)
     return out
 
 
@@ -352,10 +354,12 @@ def _finish(out: Path, cfg: config_mod.Config, members: list[dict], results: dic
             t0: float, **changes) -> None:
     """The last manifest of this writer (and the dataset's tables, complete or not)."""
     try:
-        manifest.data.update(changes)
+        final = dict(manifest.data, **changes)      # on disk only once the dataset is written too
+        faults.point("finishing")
         if dataset.wanted(cfg):
-            _finish_dataset(out, cfg, members, results, manifest.data)
-        manifest.update(end=_now(), wall_seconds=round((manifest.data.get("wall_seconds") or 0.0)
+            _finish_dataset(out, cfg, members, results, final)
+        manifest.update(**{k: final[k] for k in set(changes) | {"status", "error", "dataset"} if k in final},
+                        end=_now(), wall_seconds=round((manifest.data.get("wall_seconds") or 0.0)
                                                        + time.perf_counter() - t0, 3))
     except OSError:
         pass                         # the directory is full: the error says so already
