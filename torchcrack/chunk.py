@@ -46,11 +46,18 @@ def plan(members: list[dict], batch_size: int, workers: int = 1) -> list[Chunk]:
 
 
 _cache: dict = {}
+_lattices: dict = {}
 
 
 def lattice_of(la, seed: int) -> Lattice:
-    """The lattice of ``[lattice]`` table ``la`` with seed ``seed``."""
-    return make_lattice(la.kind, la.n, la.L, la.jitter, seed, la.site_area, la.hull_quality)
+    """The lattice of ``[lattice]`` table ``la`` with seed ``seed``. The last one built is kept,
+    so that the run directory's writers and the chunks of one process (the same seed, one
+    after the other) share it instead of building it each (memory stays flat: one lattice)."""
+    key = (la, seed)
+    if key not in _lattices:
+        _lattices.clear()
+        _lattices[key] = make_lattice(la.kind, la.n, la.L, la.jitter, seed, la.site_area, la.hull_quality)
+    return _lattices[key]
 
 
 def _operator(cfg, seed: int) -> StrainOperator:
