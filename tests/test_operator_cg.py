@@ -3,7 +3,7 @@ import pytest
 import scipy.sparse.linalg as spla
 import torch
 
-from torchcrack import cg, energy, operator, precond, stiffness
+from torchcrack import cg, energy, operator, precond, solvers, stiffness
 from torchcrack.energy import e1
 
 f64 = torch.float64
@@ -253,3 +253,39 @@ def test_jacobi_diagonal_is_kept_only_while_the_mask_is_unchanged(small_lattice)
     other = alive.clone()
     other[0, 7] = False
     assert torch.allclose(pre.apply(other), dense_inverse_diagonal(other), rtol=1e-12)
+
+
+@pytest.mark.parametrize("solver", [s for s in ("cholmod", "cholespy", "superlu") if solvers.installed(s)])
+def test_direct_solve_equals_scipy_and_keeps_only_a_guess_that_meets_the_rule(small_lattice, solver):
+    """cg.direct with the factor preconditioner: x = K^-1 b to rounding (against scipy's spsolve,
+    the true residual against the assembled K) for a broken batch; a column whose guess meets
+    |b - K x0| <= tol |b| keeps it bit for bit (iterations 0), the others are solved (iterations 1)
+    and do not depend on their batch mates (each column alone gives the same bits)."""
+    op, mu, alive, wts, b = _system(small_lattice)
+    matvec = stiffness.Stiffness(op, mu).bind(alive)
+    P = precond.FactorPreconditioner(op, mu, solver=solver)
+    P.refresh(torch.arange(3), alive)
+    Ks = [stiffness.assemble(op, float(mu[j]), alive[j].numpy()).tocsc() for j in range(3)]
+    exact = np.stack([spla.spsolve(K, b[:, j].numpy()) for j, K in enumerate(Ks)], axis=1)
+    x0 = torch.as_tensor(exact).clone()
+    x0[:, 0] += 1e-3 * torch.randn(b.shape[0], dtype=f64, generator=torch.Generator().manual_seed(1))
+    x0[:, 1] *= 1 + 1e-9                                # meets tol = 1e-6: kept
+    x0[:, 2] = 0.0
+    res = cg.direct(matvec, b, x0, precond=P, tol=1e-6)
+    assert res.iterations.tolist() == [1, 0, 1] and bool(res.converged.all())
+    assert torch.equal(res.x[:, 1], x0[:, 1]) and float(res.relres[1]) <= 1e-6
+    for j in (0, 2):
+        assert np.isnan(float(res.relres[j]))
+        xj = res.x[:, j].numpy()
+        assert np.linalg.norm(xj - exact[:, j]) <= 1e-10 * np.linalg.norm(exact[:, j])
+        assert np.linalg.norm(b[:, j].numpy() - Ks[j] @ xj) <= 1e-11 * np.linalg.norm(b[:, j].numpy())
+        one = cg.direct(stiffness.Stiffness(op, mu[j:j + 1]).bind(alive[j:j + 1]), b[:, j:j + 1],
+                        x0[:, j:j + 1], precond=lambda R, c, j=j: P(R, torch.tensor([j])), tol=1e-6)
+        assert torch.equal(one.x[:, 0], res.x[:, j])
+    # inactive columns keep x0; a zero right-hand side gives 0
+    b0 = b.clone()
+    b0[:, 1] = 0
+    part = cg.direct(matvec, b0, x0, precond=P, tol=1e-6, active=torch.tensor([False, True, True]))
+    assert torch.equal(part.x[:, 0], x0[:, 0]) and int(part.iterations[0]) == 0
+    assert torch.equal(part.x[:, 1], torch.zeros_like(b[:, 1]))
+    assert torch.equal(part.x[:, 2], res.x[:, 2])

@@ -157,3 +157,51 @@ def test_manifest_records_the_backend(tmp_path):
         rundir.run(cfg, tmp_path / "s")
     man = json.loads((tmp_path / "s" / "manifest.json").read_text())
     assert man["solver"] == "superlu" and "exact factor" in man["notes"][0]
+
+
+def test_solve_method_is_checked_recorded_and_kept_by_old_runs(tmp_path, lat):
+    """run.solve: "auto" is direct with the factor and CG with Jacobi; "direct" with Jacobi is a
+    one-line error naming the key; the manifest records the method, and a run directory made
+    before the key existed (no "solve" in its manifest) reads back, resumes and is reused as CG."""
+    assert tc.Settings().linear == "direct" and tc.Settings(preconditioner="jacobi").linear == "cg"
+    assert tc.Settings(solve="cg").linear == "cg"
+    with pytest.raises(ValueError, match="solve"):
+        tc.Settings(solve="direct", preconditioner="jacobi").check()
+    with pytest.raises(ValueError, match="solve"):
+        tc.Settings(solve="lu").check()
+    cfg = config.from_dict({"lattice": {"n": 8, "L": 6.0}, "run": {"C_end": 0.05, "images": False}})
+    rundir.run(cfg, tmp_path / "r")
+    man = json.loads((tmp_path / "r" / "manifest.json").read_text())
+    assert man["solve"] == "direct" and rundir.stored_config(tmp_path / "r").run.settings().linear == "direct"
+    del man["solve"]                                   # as written before run.solve existed
+    (tmp_path / "r" / "manifest.json").write_text(json.dumps(man))
+    old = rundir.stored_config(tmp_path / "r")
+    assert old.run.solve == "cg"
+    assert rundir._settings_diff(old, config.from_dict({"lattice": {"n": 8, "L": 6.0},
+                                                        "run": {"C_end": 0.05, "images": False, "solve": "cg"}})) == []
+    # direct and CG are the same run to rounding where the tolerance leaves nothing to the guess
+    layers = tc.Layers.of(*map(list, zip(*PARAMS)))
+    a = tc.simulate(lat, layers, dataclasses.replace(RUN, cg_tol=1e-12, solve="cg"))
+    b = tc.simulate(lat, layers, dataclasses.replace(RUN, cg_tol=1e-12, solve="direct"))
+    assert (a.n_broken > 0).all() and torch.equal(a.state.alive, b.state.alive)
+    assert np.array_equal(a.series["n_broken"], b.series["n_broken"])
+    torch.testing.assert_close(a.state.U, b.state.U, rtol=1e-9, atol=1e-12)
+    assert not torch.equal(a.state.U, b.state.U)       # the method did change: not the same bits
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_factor_stays_exact_through_hundreds_of_breaks(op, solver):
+    """The direct solve has no residual check, so the factor must not drift: after breaking 40 %
+    of the triangles one by one (each a downdate, or Woodbury terms with a refactor every 32),
+    K^-1 r from the factor still has a relative residual at rounding level against the
+    assembled K."""
+    mu = torch.tensor([1.0], dtype=torch.float64)
+    P = precond.FactorPreconditioner(op, mu, solver=solver)
+    alive = torch.ones(1, op.n_triangles, dtype=torch.bool)
+    tris = np.random.default_rng(5).permutation(op.n_triangles)[:int(0.4 * op.n_triangles)].tolist()
+    assert len(tris) > 100
+    _break(P, op, alive, 0, tris)
+    K = assemble(op, 1.0, alive[0].numpy())
+    r = np.random.default_rng(6).standard_normal(op.n_unknowns)
+    z = P(torch.from_numpy(r)[:, None], torch.tensor([0]))[:, 0].numpy()
+    assert np.linalg.norm(r - K @ z) <= 1e-11 * np.linalg.norm(r)

@@ -9,6 +9,10 @@ converges (the remaining columns are compacted, so a converged column costs noth
 Stopping rule, per column: ``norm(b - A x) <= tol * norm(b)`` (rule ``"rhs"``, an all-zero
 ``b`` gives ``x = 0`` at once) or ``norm(b - A x) <= tol * norm(b - A x0)`` (rule ``"initial"``). A column still above it after ``max_iter`` iterations is returned
 with ``converged = False``; the caller decides whether that is an error.
+
+:func:`direct` is the same interface for an exact inverse (a direct factor of each A_j):
+the initial guess is tested by the same rule, and a column it does not satisfy gets
+x = M^-1 b from one solve, without the iteration's products with A.
 """
 from __future__ import annotations
 
@@ -156,4 +160,56 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
         xx = xx + alpha * p
         r = r - alpha * Ap
         k += 1
+    return CGResult(x, iters, converged, relres)
+
+
+def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch.Tensor,
+           x0: torch.Tensor | None = None, *, precond: Callable, tol: float = 1e-6,
+           active: torch.Tensor | None = None, rule: str | Callable = "rhs", **_) -> CGResult:
+    """Solve ``A_j x_j = b_j`` for every active column j with ``precond`` = the exact A_j^-1.
+
+    Same arguments and result as :func:`solve` (``max_iter`` is accepted and unused), with
+    ``precond(R, cols) -> A^-1 R`` a direct factor's solve. Per column: if the initial guess
+    meets the stopping rule it is kept (``iterations`` 0, ``relres`` its residual, what
+    :func:`solve` does at k = 0); otherwise ``x = A^-1 b`` from b itself (``iterations`` 1,
+    ``relres`` NaN: the residual of a direct solve is not computed, which is what saves
+    CG's two products with A and its reductions). Each column's arithmetic depends on that
+    column alone, as in :func:`solve`.
+
+    Shape: x (n, B), iterations / converged / relres (B,).
+    """
+    n, B = b.shape
+    if not callable(rule):
+        RULE.check(rule)
+        rule = RULES[rule]
+    if not torch.isfinite(b).all():
+        raise FloatingPointError("cg.direct: the right-hand side has a non-finite entry")
+    x = torch.zeros_like(b) if x0 is None else x0.clone()
+    iters = torch.zeros(B, dtype=torch.int64, device=b.device)
+    relres = torch.zeros(B, dtype=b.dtype, device=b.device)
+    converged = torch.ones(B, dtype=torch.bool, device=b.device)
+    cols = torch.arange(B, device=b.device)
+    every = active is None or bool(active.all())
+    if not every:
+        cols = cols[active]
+    if cols.numel() == 0:
+        return CGResult(x, iters, converged, relres)
+    bb = b if every else b[:, cols]
+    xx = x if every else x[:, cols]
+    bnorm = colnorm(bb)
+    r = bb - matvec(xx, cols)
+    ref = rule(bnorm, r)
+    rnorm = colnorm(r)
+    kept = (rnorm <= tol * ref) | (bnorm == 0)
+    rel = torch.where(bnorm == 0, 0.0, rnorm / torch.where(ref > 0, ref, 1.0))
+    relres[cols] = rel
+    zero = cols[bnorm == 0]
+    if zero.numel():
+        x[:, zero] = 0.0
+    todo = ~kept
+    if bool(todo.any()):
+        c = cols[todo]
+        x[:, c] = precond(bb[:, todo] if not bool(todo.all()) else bb, c).to(b.dtype)
+        iters[c] = 1
+        relres[c] = float("nan")
     return CGResult(x, iters, converged, relres)

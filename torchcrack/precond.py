@@ -14,7 +14,8 @@
     after ``max_rank`` breaks the layer's K is refactored.
   Every layer starts from the factor of the unbroken K of its mu (shared by the layers
   with that mu; a downdated layer takes its own copy at its first break). With this
-  preconditioner CG converges in one iteration; CG stays as the check of the residual.
+  preconditioner CG converges in one iteration, and the default `run.solve = "direct"`
+  skips CG and solves with it alone (:func:`torchcrack.cg.direct`).
 Jacobi is applied to all columns of a block at once, the factors column by column.
 
 Both follow one interface (:class:`Preconditioner`), and :data:`PRECONDITIONERS` maps the

@@ -169,6 +169,21 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
         lock.release()
 
 
+def stored_config(out: str | Path, manifest: dict | None = None) -> config_mod.Config:
+    """The config.toml of run directory ``out`` as the run uses it.
+
+    ``[run] solve`` comes from the manifest: a run made before that key existed has none
+    there and solved by CG, which its config.toml (read with today's default, ``"auto"``)
+    would not say. Raises config.ConfigError, FileNotFoundError, json.JSONDecodeError."""
+    out = Path(out)
+    cfg = config_mod.load(out / "config.toml")
+    data = json.loads((out / "manifest.json").read_text()) if manifest is None else manifest
+    solve = data.get("solve", "cg")
+    if cfg.run.solve == "auto" and solve != cfg.run.settings().linear:
+        cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solve=solve))
+    return cfg
+
+
 def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
            progress: Callable[[dict], None] | None = None) -> Path:
     """Continue the interrupted run in ``out``; finished chunks are not rerun.
@@ -181,8 +196,8 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
     """
     out = Path(out)
     try:
-        stored = config_mod.load(out / "config.toml")
         data = json.loads((out / "manifest.json").read_text())
+        stored = stored_config(out, data)
     except (config_mod.ConfigError, FileNotFoundError, json.JSONDecodeError) as e:
         raise FileExistsError(f"{str(out)!r} is not a resumable run directory ({e})") from None
     if cfg is not None:
@@ -231,6 +246,8 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
         # tasks run with the backend this run resolved: a worker with another "best installed"
         # one fails loudly (not installed) instead of computing other numbers
         cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solver=manifest.data["solver"]))
+    # the solve method the run started with (stored_config: a run older than run.solve used CG)
+    cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solve=manifest.data.get("solve", "cg")))
     chunks = chunk_mod.plan(members, cfg.run.batch_size, max(1, cfg.run.workers))
     n_layers, C_end = len(members), cfg.run.C_end
     t0 = time.perf_counter()

@@ -54,11 +54,15 @@ class Settings:
         preconditioner: ``"factor"`` or ``"jacobi"``, see :mod:`torchcrack.precond`.
         solver: sparse direct backend of ``"factor"``: ``"auto"`` (the best installed),
             ``"cholmod"``, ``"cholespy"`` or ``"superlu"``, see :mod:`torchcrack.solvers`.
-        refactor_iters: with ``"factor"``, a layer whose solve took more CG iterations
+        refactor_iters: with ``"factor"`` and CG, a layer whose solve took more CG iterations
             than this gets a fresh factor of its current K (a safeguard: the factor with
             its low-rank update is exact, one iteration per solve).
         cg_rule: CG stopping rule, ``"rhs"`` (|r| <= cg_tol |b|, the paper's tolerance) or
             ``"initial"`` (|r| <= cg_tol |r0|, stricter after a good initial guess).
+        solve: how U is solved for: ``"direct"`` (x = K^-1 b from the factor, where the
+            extrapolated guess does not already meet cg_tol by cg_rule; :func:`torchcrack.cg.direct`),
+            ``"cg"`` (CG preconditioned by the factor or Jacobi) or ``"auto"`` (direct with
+            the factor preconditioner, CG with Jacobi).
         locate: how a trial with several candidates is retried: ``"bisection"`` (dt/2) or
             ``"interpolation"`` (dt cut between the first two linearly interpolated
             crossing times of e1; falls back to halving when that does not single one out).
@@ -82,6 +86,7 @@ class Settings:
     locate: str = "interpolation"
     slip_iters: int = 0
     snapshots: tuple[float, ...] = ()
+    solve: str = "auto"
 
     @property
     def torch_dtype(self) -> torch.dtype:
@@ -96,7 +101,15 @@ class Settings:
         self.check()
         return Choices(integrator=relaxation.get(self.integrator),
                        preconditioner=precond.PRECONDITIONERS[self.preconditioner],
-                       cg_rule=cg.RULES[self.cg_rule], locate=LOCATE[self.locate])
+                       cg_rule=cg.RULES[self.cg_rule], locate=LOCATE[self.locate],
+                       linear=LINEAR[self.linear])
+
+    @property
+    def linear(self) -> str:
+        """The solve method in use, ``"direct"`` or ``"cg"`` (``solve`` with ``"auto"`` resolved)."""
+        if self.solve != "auto":
+            return self.solve
+        return "direct" if self.preconditioner == "factor" else "cg"
 
     def targets(self) -> list[float]:
         """Sorted C values the stepper must hit: the snapshots and C_end."""
@@ -111,6 +124,7 @@ class Choices:
     preconditioner: type
     cg_rule: Callable
     locate: Callable
+    linear: Callable = cg.solve
 
 
 @dataclass(frozen=True)
@@ -142,13 +156,13 @@ def auto_exact(settings: Settings, tau: torch.Tensor) -> torch.Tensor:
 
 
 def run_notes(settings: Settings, tau: list[float]) -> dict:
-    """Manifest entries on what the run chose by itself: the solver backend, automatic integrators."""
+    """Manifest entries on what the run chose by itself: the solver backend, the solve method, automatic integrators."""
     exact = auto_exact(settings, torch.tensor(tau, dtype=torch.float64))
     notes = [] if not bool(exact.any()) else [
         f"{settings.integrator} integrator: {int(exact.sum())} layer(s) with tau < {EULER_EXACT_BELOW:g} dt_max "
         "relax with the exact factor at the uncapped dt (quasi-static to within e^-(dt/tau))"]
     return dict(solver=solvers.resolve(settings.solver) if settings.preconditioner == "factor" else "jacobi",
-                notes=notes)
+                solve=settings.linear, notes=notes)
 
 
 class Recorder(Protocol):
@@ -503,10 +517,17 @@ def _interpolate(e1_old: torch.Tensor, e1_new: torch.Tensor, cand: torch.Tensor,
 # name -> retry rule of a trial with several candidates (the run.locate setting)
 LOCATE = {"bisection": _halve, "interpolation": _interpolate}
 
+# name -> the linear solve of a trial (the run.solve setting; "auto" resolved by Settings.linear)
+LINEAR = {"direct": cg.direct, "cg": cg.solve}
+SOLVE_RULE = rules.one_of("solve", ("auto", *LINEAR))
+DIRECT_RULE = rules.Rule("solve", lambda v, s: v != "direct" or s.preconditioner == "factor",
+                         '"direct" only with preconditioner = "factor" (Jacobi is no inverse to solve with)')
+
 # the [run] settings' rules, in the order Settings.check applies them
 SETTINGS_RULES = (rules.C_END, rules.DT_MAX, rules.DT_MIN, rules.DT_GROWTH, rules.CG_TOL, rules.CG_MAX_ITER,
                   rules.REFACTOR_ITERS, rules.SLIP_ITERS, rules.SNAPSHOTS, relaxation.RULE, rules.DTYPE,
-                  precond.RULE, cg.RULE, rules.one_of("locate", LOCATE), solvers.RULE, solvers.INSTALLED_RULE)
+                  precond.RULE, cg.RULE, rules.one_of("locate", LOCATE), solvers.RULE, solvers.INSTALLED_RULE,
+                  SOLVE_RULE, DIRECT_RULE)
 
 
 @dataclass(frozen=True)
@@ -572,8 +593,8 @@ class _Relaxation:
     def solve(self, st: State, C: torch.Tensor, W: torch.Tensor, x0: torch.Tensor, active: torch.Tensor):
         op, s = self.op, self.settings
         rhs = op.rhs(C, _columns(W), self.load)
-        return cg.solve(self.stiff.bind(st.alive), rhs, _columns(x0), precond=self.precond.apply(st.alive),
-                        tol=s.cg_tol, max_iter=s.cg_max_iter, active=active, rule=self.choice.cg_rule)
+        return self.choice.linear(self.stiff.bind(st.alive), rhs, _columns(x0), precond=self.precond.apply(st.alive),
+                                  tol=s.cg_tol, max_iter=s.cg_max_iter, active=active, rule=self.choice.cg_rule)
 
     def trial(self, st: State, C: torch.Tensor, dt: torch.Tensor, active: torch.Tensor) -> _Trial:
         sol = self.solve(st, C, st.W, st.U + dt[:, None, None] * st.dUdC, active)
