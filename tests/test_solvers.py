@@ -205,3 +205,31 @@ def test_factor_stays_exact_through_hundreds_of_breaks(op, solver):
     r = np.random.default_rng(6).standard_normal(op.n_unknowns)
     z = P(torch.from_numpy(r)[:, None], torch.tensor([0]))[:, 0].numpy()
     assert np.linalg.norm(r - K @ z) <= 1e-11 * np.linalg.norm(r)
+
+
+def test_direct_solve_tests_the_guess_only_where_it_can_pass(lat, monkeypatch):
+    """solve = "direct": a layer tests its extrapolated U (one product with K) after a trial that kept
+    its guess, on the first step and every GUESS_EVERY steps; otherwise it solves at once. Counted on
+    a slipping, cracking layer: products with K = guess tests, far fewer than trials, and every kept
+    guess was a tested one. With GUESS_EVERY = 1 after a failure every trial tests again."""
+    from torchcrack import stepping, stiffness
+    calls = []
+    bind = stiffness.Stiffness.bind
+
+    def counting(self, alive):
+        mv = bind(self, alive)
+        return lambda X, cols: (calls.append(len(cols)), mv(X, cols))[1]
+    monkeypatch.setattr(stiffness.Stiffness, "bind", counting)
+    layers, settings = tc.Layers.of(1.0, 0.01, 0.5), tc.Settings(C_end=1.3, solve="direct")
+    run = tc.simulate(lat, layers, settings)
+    trials = run.solves                      # slip_iters = 0: one solve per trial
+    kept = int((run.series["cg_iters"] == 0).sum())
+    assert run.n_broken[0] > 0 and kept > 100
+    tested_failed = sum(calls) - kept            # >= : rejected trials test too
+    assert tested_failed >= 0
+    # a failed test is followed by untested trials until the next GUESS_EVERY step (or a kept one)
+    assert tested_failed <= (trials - kept) / stepping.GUESS_EVERY + 40, (trials, kept, sum(calls))
+    calls.clear()
+    monkeypatch.setattr(stepping, "GUESS_EVERY", 1)
+    again = tc.simulate(lat, layers, settings)
+    assert sum(calls) == again.solves

@@ -64,7 +64,8 @@ class CGResult:
 def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch.Tensor,
           x0: torch.Tensor | None = None, *, precond: torch.Tensor | None = None,
           tol: float = 1e-6, max_iter: int = 5000,
-          active: torch.Tensor | None = None, rule: str | Callable = "rhs") -> CGResult:
+          active: torch.Tensor | None = None, rule: str | Callable = "rhs",
+          check: torch.Tensor | None = None) -> CGResult:
     """Solve ``A_j x_j = b_j`` for every active column j.
 
     Args:
@@ -77,6 +78,7 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
         max_iter: iteration cap per column.
         active: (B,) bool, columns to solve; inactive ones return x0 with 0 iterations.
         rule: ``"rhs"`` or ``"initial"`` (see the module docstring), or an entry of :data:`RULES`.
+        check: unused (CG tests every column's initial guess; the argument of :func:`direct`).
 
     Shape: all of x, iterations, converged, relres follow b's column count B.
     """
@@ -165,7 +167,8 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
 
 def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch.Tensor,
            x0: torch.Tensor | None = None, *, precond: Callable, tol: float = 1e-6,
-           active: torch.Tensor | None = None, rule: str | Callable = "rhs", **_) -> CGResult:
+           active: torch.Tensor | None = None, rule: str | Callable = "rhs",
+           check: torch.Tensor | None = None, **_) -> CGResult:
     """Solve ``A_j x_j = b_j`` for every active column j with ``precond`` = the exact A_j^-1.
 
     Same arguments and result as :func:`solve` (``max_iter`` is accepted and unused), with
@@ -174,7 +177,8 @@ def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torc
     :func:`solve` does at k = 0); otherwise ``x = A^-1 b`` from b itself (``iterations`` 1,
     ``relres`` NaN: the residual of a direct solve is not computed, which is what saves
     CG's two products with A and its reductions). Each column's arithmetic depends on that
-    column alone, as in :func:`solve`.
+    column alone, as in :func:`solve`. ``check`` (B,) bool, optional: only those columns test
+    their guess (one product with A for them); the others are solved at once.
 
     Shape: x (n, B), iterations / converged / relres (B,).
     """
@@ -195,14 +199,21 @@ def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torc
     if cols.numel() == 0:
         return CGResult(x, iters, converged, relres)
     bb = b if every else b[:, cols]
-    xx = x if every else x[:, cols]
     bnorm = colnorm(bb)
-    r = bb - matvec(xx, cols)
-    ref = rule(bnorm, r)
-    rnorm = colnorm(r)
-    kept = (rnorm <= tol * ref) | (bnorm == 0)
-    rel = torch.where(bnorm == 0, 0.0, rnorm / torch.where(ref > 0, ref, 1.0))
-    relres[cols] = rel
+    kept = bnorm == 0
+    test = ~kept if check is None else ~kept & check[cols]
+    if bool(test.any()):
+        t = cols[test]
+        whole = bool(test.all())
+        xt = (x if every else x[:, cols]) if whole else x[:, t]
+        bt = bb if whole else bb[:, test]
+        r = bt - matvec(xt, t)
+        ref = rule(bnorm[test], r)
+        rnorm = colnorm(r)
+        ok = rnorm <= tol * ref
+        relres[t] = rnorm / torch.where(ref > 0, ref, 1.0)
+        kept = kept.clone()
+        kept[test] = ok
     zero = cols[bnorm == 0]
     if zero.numel():
         x[:, zero] = 0.0

@@ -31,6 +31,8 @@ def state_dict(state: State) -> dict[str, torch.Tensor]:
 def state_from(d: dict[str, torch.Tensor]) -> State:
     """Inverse of :func:`state_dict`; raises ValueError naming a missing field."""
     names = [f.name for f in dataclasses.fields(State)]
+    if "guess" not in d and "C" in d:     # a checkpoint older than the field: test every guess
+        d = dict(d, guess=torch.ones(d["C"].shape, dtype=torch.bool))
     missing = [n for n in names if n not in d]
     if missing:
         raise ValueError(f"checkpoint state lacks {missing}")

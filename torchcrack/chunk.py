@@ -34,14 +34,28 @@ class Chunk:
     members: tuple[dict, ...]
 
 
-def plan(members: list[dict], batch_size: int, workers: int = 1) -> list[Chunk]:
-    """Chunks of at most ``batch_size`` layers per seed (and at least ``workers`` parts per seed)."""
+LAYOUTS = ("strided", "contiguous")
+
+
+def plan(members: list[dict], batch_size: int, workers: int = 1, layout: str = "strided") -> list[Chunk]:
+    """Chunks of at most ``batch_size`` layers per seed (and at least ``workers`` parts per seed).
+
+    ``layout``: how a seed's members are dealt to its k chunks. ``"strided"`` (the default): chunk j
+    takes members j, j + k, j + 2k, ..., so a sweep in design order (Cs rising, where the cost
+    of a layer rises with Cs) gives each worker a like share of cheap and costly layers;
+    ``"contiguous"``: consecutive runs of members, the plan of run directories made before
+    the layout was recorded (rundir keeps their plan: a checkpoint belongs to its chunk)."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
     out: list[Chunk] = []
     for seed in dict.fromkeys(m["seed"] for m in members):
         group = [m for m in members if m["seed"] == seed]
         size = min(batch_size, -(-len(group) // min(workers, len(group))))
-        for i in range(0, len(group), size):
-            out.append(Chunk(len(out), seed, tuple(group[i:i + size])))
+        k = -(-len(group) // size)
+        parts = [group[i:i + size] for i in range(0, len(group), size)] if layout == "contiguous" else \
+            [group[j::k] for j in range(k)]
+        for part in parts:
+            out.append(Chunk(len(out), seed, tuple(part)))
     return out
 
 

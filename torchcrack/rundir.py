@@ -163,6 +163,7 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
             torch_threads=cfg.run.threads or torch.get_num_threads(), status="running",
             writer=dict(pid=os.getpid(), host=runlock.host()), heartbeat=time.time(), resumes=[],
             **config_mod.run_notes(cfg.run.settings(), [m["tau"] for m in cfg.members()]),  # solver, auto choices
+            plan=chunk_mod.LAYOUTS[0],      # how members are dealt to chunks (chunk.plan)
             **(dict(dataset=dict(status="incomplete", path="dataset")) if dataset.wanted(cfg) else {})))
         return _drive(cfg, out, manifest, lock, progress)
     finally:
@@ -248,7 +249,9 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
         cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solver=manifest.data["solver"]))
     # the solve method the run started with (stored_config: a run older than run.solve used CG)
     cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solve=manifest.data.get("solve", "cg")))
-    chunks = chunk_mod.plan(members, cfg.run.batch_size, max(1, cfg.run.workers))
+    # a run directory made before the layout was recorded keeps its contiguous chunks
+    chunks = chunk_mod.plan(members, cfg.run.batch_size, max(1, cfg.run.workers),
+                            manifest.data.get("plan", "contiguous"))
     n_layers, C_end = len(members), cfg.run.C_end
     t0 = time.perf_counter()
     results: dict[int, dict] = {}

@@ -70,6 +70,10 @@ class State:
             bit for bit (stepping._Relaxation).
         factor_base: (B,) int64, removals folded into the layer's last refactored K (0: the
             unbroken K); the removals after it are the factor's low-rank / downdate history.
+        guess: (B,) bool, the next trial tests its extrapolated U before solving (``run.solve =
+            "direct"``; CG always does): set where the last accepted trial kept its guess, on
+            the first step and every GUESS_EVERY steps (see stepping), so the layers whose guess
+            cannot pass (slip or a break in the last step) skip that product with K.
     """
 
     C: torch.Tensor
@@ -90,6 +94,7 @@ class State:
     failed: torch.Tensor
     broke_step: torch.Tensor
     factor_base: torch.Tensor
+    guess: torch.Tensor
 
     @staticmethod
     def initial(batch: int, n_sites: int, n_triangles: int, dt: float,
@@ -107,7 +112,7 @@ class State:
                      first_break=torch.full((batch,), float("nan"), dtype=dtype),
                      failed=torch.zeros(batch, dtype=torch.bool),
                      broke_step=torch.full((batch, n_triangles), -1, dtype=torch.int64),
-                     factor_base=i0.clone())
+                     factor_base=i0.clone(), guess=torch.ones(batch, dtype=torch.bool))
 
     def set(self, **changes) -> "State":
         return dataclasses.replace(self, **changes)

@@ -33,6 +33,7 @@ from .state import Layers, State
 from .stiffness import Stiffness
 from .warnings import TorchcrackWarning
 
+GUESS_EVERY = 16   # run.solve = "direct": a layer whose guess failed tests it again after this many steps
 EULER_EXACT_BELOW = 0.01  # euler layers with tau < this x dt_max relax with the exact factor (see auto_exact)
 FLOAT32_TOL_FLOOR = 1e-5   # ~100 float32 epsilons: the smallest relative residual float32 CG reliably reaches
 SERIES_COLUMNS = ("member", "step", "C", "dt", "energy", "n_broken", "n_slip", "cg_iters", "rejected")
@@ -396,7 +397,8 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
             next_target=st.next_target + (reached & ~cascade_new).long(),
             steps=st.steps + 1, rejected=torch.zeros_like(st.rejected),
             first_break=torch.where(remove & torch.isnan(st.first_break), C_try, st.first_break),
-            failed=st.failed, broke_step=broke_step, factor_base=st.factor_base)
+            failed=st.failed, broke_step=broke_step, factor_base=st.factor_base,
+            guess=tr.kept | (st.steps == 0) | ((st.steps + 1) % GUESS_EVERY == 0))
         rejected_before = st.rejected
         any_reject = bool(reject.any())
         retry = choice.locate(st.e1, e1, cand, dt_try, dt_min) if any_reject else None
@@ -541,10 +543,11 @@ class _Trial:
     converged: torch.Tensor
     relres: torch.Tensor
     solves: int
+    kept: torch.Tensor        # (B,) bool: the first solve kept its extrapolated guess
 
 
 class _Relaxation:
-    """Steps 2-3 of a trial: U from one batched CG, slip of W, Kelvin relaxation of u and w."""
+    """Steps 2-3 of a trial: U from one batched solve (direct or CG), slip of W, Kelvin relaxation of u and w."""
 
     def __init__(self, op: StrainOperator, layers: Layers, settings: Settings, alive: torch.Tensor,
                  choice: Choices | None = None, exact: torch.Tensor | None = None, *,
@@ -590,15 +593,19 @@ class _Relaxation:
             if later.numel():
                 self.precond.broke(later, order[later, k], rank > k)
 
-    def solve(self, st: State, C: torch.Tensor, W: torch.Tensor, x0: torch.Tensor, active: torch.Tensor):
+    def solve(self, st: State, C: torch.Tensor, W: torch.Tensor, x0: torch.Tensor, active: torch.Tensor,
+              check: torch.Tensor):
+        """check (B,) bool: the layers that test x0 before a direct solve (CG tests every one)."""
         op, s = self.op, self.settings
         rhs = op.rhs(C, _columns(W), self.load)
         return self.choice.linear(self.stiff.bind(st.alive), rhs, _columns(x0), precond=self.precond.apply(st.alive),
-                                  tol=s.cg_tol, max_iter=s.cg_max_iter, active=active, rule=self.choice.cg_rule)
+                                  tol=s.cg_tol, max_iter=s.cg_max_iter, active=active, rule=self.choice.cg_rule,
+                                  check=check)
 
     def trial(self, st: State, C: torch.Tensor, dt: torch.Tensor, active: torch.Tensor) -> _Trial:
-        sol = self.solve(st, C, st.W, st.U + dt[:, None, None] * st.dUdC, active)
+        sol = self.solve(st, C, st.W, st.U + dt[:, None, None] * st.dUdC, active, st.guess)
         U, iters, conv, relres = _sites(sol.x), sol.iterations, sol.converged, sol.relres
+        kept = sol.iterations == 0
         solves = int(active.sum())
         W = st.W
         slipping = torch.zeros(U.shape[:2], dtype=torch.bool)
@@ -608,7 +615,7 @@ class _Relaxation:
                 again = active & slipping.any(-1)
                 if not again.any():
                     break
-                sol = self.solve(st, C, W, U, again)
+                sol = self.solve(st, C, W, U, again, torch.zeros_like(again))   # W moved: U is no guess
                 U = torch.where(again[:, None, None], _sites(sol.x), U)
                 iters, conv = iters + sol.iterations, conv & sol.converged
                 # a layer's reported residual: its worst solve of the step (columns left
@@ -623,7 +630,7 @@ class _Relaxation:
         u = relaxation.relax(st.u, U, phi)
         w = relaxation.relax(st.w, W, phi) if self.any_slip else st.w
         return _Trial(U=U, u=u, W=W, w=w, slipping=slipping, iterations=iters, converged=conv,
-                      relres=relres, solves=solves)
+                      relres=relres, solves=solves, kept=kept)
 
     def _unload(self, rows: torch.Tensor, m: torch.Tensor) -> None:
         """Triangles m (R,) of layers rows (R,), one per layer, no longer load their vertices."""

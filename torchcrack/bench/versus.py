@@ -5,7 +5,9 @@ from C = 0 to 10 in at most 0.6x the time of an expert's single-layer CHOLMOD sc
 (:mod:`torchcrack.bench.expert`). Both run the same lattice in separate subprocesses, one
 torch/BLAS thread each, alternately (pair k: torchcrack first for even k, the expert first for
 odd k, so a drift of the machine's load falls on both); torchcrack with ``solver = "cholmod"``
-and otherwise default settings. Timed inside each child around the simulate call (setup of
+and otherwise default settings (``solve = "direct"``), and in the same rotation torchcrack with
+``solve = "cg"`` (CG around the factor, the default before), whose ratio to the default shows
+what the direct solve buys. Timed inside each child around the simulate call (setup of
 operator and factor included, the lattice and the imports not): CPU (process) time, the
 number to read on a shared machine, and wall time; with them the load average (/proc/loadavg)
 at the start and end of each child. Quick mode: n = 20 to C = 2, one pair.
@@ -29,7 +31,7 @@ QUICK = dict(n=20, L=10 * math.sqrt(2), C_end=2.0, pairs=1)
 SCENE = dict(mu=1.0, tau=0.01, Cs=0.5)
 CHILD_TIMEOUT_S = 3600           # one whole run in a subprocess; a hung child fails the bench instead of hanging it
 TARGET = 0.6          # torchcrack / expert, CPU time
-CODES = ("torchcrack", "expert")
+CODES = ("torchcrack", "expert", "torchcrack-cg")
 COLUMNS = ["pair", "code", "n", "C_end", "cpu_s", "wall_s", "load_start", "load_end", "steps", "solves",
            "broken", "first_break_C"]
 _THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -51,9 +53,9 @@ def one(code: str, n: int, L: float, C_end: float) -> dict:
     lat = make_lattice("random", n, L, 0.5, 0)
     load = _load()
     t, c = time.perf_counter(), time.process_time()
-    if code == "torchcrack":
+    if code in ("torchcrack", "torchcrack-cg"):
         r = simulate(lat, Layers.of(SCENE["mu"], SCENE["tau"], SCENE["Cs"]),
-                     Settings(C_end=C_end, solver="cholmod"))
+                     Settings(C_end=C_end, solver="cholmod", solve="direct" if code == "torchcrack" else "cg"))
         out = dict(steps=len(r.series["C"]), solves=r.solves, broken=int(r.n_broken[0]),
                    first_break_C=float(r.first_break_C[0]))
     elif code == "expert":
@@ -196,16 +198,16 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, pair
                 f"{r['broken']} broken (load {r['load_start']:.1f} -> {r['load_end']:.1f})")
     ratios = []
     for k in range(sc["pairs"]):
-        tc, ex = (next(r for r in rows if r["pair"] == k + 1 and r["code"] == c) for c in CODES)
+        tc, ex, old = (next(r for r in rows if r["pair"] == k + 1 and r["code"] == c) for c in CODES)
         ratios.append(dict(pair=k + 1, cpu_ratio=tc["cpu_s"] / ex["cpu_s"], wall_ratio=tc["wall_s"] / ex["wall_s"],
-                           solves_ratio=tc["solves"] / ex["solves"]))
+                           solves_ratio=tc["solves"] / ex["solves"], direct_vs_cg=tc["cpu_s"] / old["cpu_s"]))
     report.write_csv(out / "expert.csv", rows, COLUMNS)
     best = min(r["cpu_ratio"] for r in ratios)
     text = "\n".join([
         "# The whole run: torchcrack against an expert's CHOLMOD script", "", report.machine(), "",
         f"Scene: n = {sc['n']}, L = {sc['L']:.6g}, mu = {SCENE['mu']}, tau = {SCENE['tau']}, Cs = {SCENE['Cs']}, "
         f"seed 0, one layer from C = 0 to {sc['C_end']:g}. torchcrack: `simulate` with `Settings(C_end, "
-        "solver='cholmod')`; expert: `torchcrack.bench.expert.simulate` (numpy + one CHOLMOD factor, a rank-3 "
+        "solver='cholmod')` (solve = 'direct'), torchcrack-cg the same with solve = 'cg'; expert: `torchcrack.bench.expert.simulate` (numpy + one CHOLMOD factor, a rank-3 "
         "downdate per break, one solve per trial). Separate subprocesses, one thread each, alternating; "
         "times inside the child around the call (setup included); load = 1-minute load average at start / end.",
         "", *report.md_table(rows, [("pair", "pair"), ("code", "code"), ("cpu_s", "CPU s"), ("wall_s", "wall s"),
@@ -214,12 +216,14 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, pair
                                     ("first_break_C", "first break C", 8)]),
         "", *report.md_table(ratios, [("pair", "pair"), ("cpu_ratio", "CPU torchcrack / expert"),
                                       ("wall_ratio", "wall torchcrack / expert"),
-                                      ("solves_ratio", "solves torchcrack / expert")]),
+                                      ("solves_ratio", "solves torchcrack / expert"),
+                                      ("direct_vs_cg", "CPU torchcrack / torchcrack-cg")]),
         "", f"Target: CPU ratio at most {TARGET} ({'met' if best <= TARGET else 'NOT met'}: best pair {best:.2f}).",
         f"Whole benchmark: {time.perf_counter() - t0:.0f} s.", ""])
     report.write_text(out / "expert.md", text)
     return dict(n=sc["n"], C_end=sc["C_end"], pairs=sc["pairs"],
                 cpu_ratio={f"pair{r['pair']}": r["cpu_ratio"] for r in ratios},
+                direct_vs_cg={f"pair{r['pair']}": r["direct_vs_cg"] for r in ratios},
                 best_cpu_ratio=best, target=TARGET)
 
 
