@@ -87,3 +87,32 @@ BAD = [
 @pytest.mark.parametrize("text,key", BAD)
 def test_bad_design_exits_2_naming_the_key(rejects, text, key):
     rejects(text, key)
+
+
+def test_chunks_are_dealt_strided_and_old_run_directories_keep_theirs(tmp_path, monkeypatch):
+    """chunk.plan deals a seed's members to its chunks strided (a sweep in design order spreads
+    its costly end over the workers), at most batch_size each, every member once, per seed;
+    a new run records the layout, and a run directory without it (made before) resumes with
+    the contiguous chunks its checkpoints belong to."""
+    import json
+    from torchcrack import chunk
+    ms = [dict(member=i, mu=1.0, tau=0.01, Cs=0.1 * i, seed=i // 8) for i in range(11)]
+    ids = lambda cs: [[m["member"] for m in c.members] for c in cs]
+    assert ids(chunk.plan(ms, 3)) == [[0, 3, 6], [1, 4, 7], [2, 5], [8, 9, 10]]
+    assert ids(chunk.plan(ms, 3, layout="contiguous")) == [[0, 1, 2], [3, 4, 5], [6, 7], [8, 9, 10]]
+    assert ids(chunk.plan(ms, 16, workers=2)) == [[0, 2, 4, 6], [1, 3, 5, 7], [8, 10], [9]]
+    with pytest.raises(ValueError, match="layout"):
+        chunk.plan(ms, 3, layout="random")
+    cfg = config.from_dict({"lattice": {"n": 8, "L": 6.0}, "run": {"C_end": 0.05, "images": False},
+                            "sweep": {"Cs": [0.3, 0.5]}})
+    seen = []
+    real = chunk.plan
+    monkeypatch.setattr(chunk, "plan", lambda *a: (seen.append(a[3]), real(*a))[1])
+    out = rundir.run(cfg, tmp_path / "r")
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["plan"] == "strided" and seen == ["strided"]
+    del man["plan"]
+    man["status"] = "interrupted"
+    (out / "manifest.json").write_text(json.dumps(man))
+    rundir.resume(out)
+    assert seen == ["strided", "contiguous"]
