@@ -61,6 +61,27 @@ class CGResult:
     relres: torch.Tensor
 
 
+def _start(who: str, b: torch.Tensor, x0: torch.Tensor | None, active: torch.Tensor | None, rule):
+    """What :func:`solve` and :func:`direct` begin with: the rule looked up, b checked, the
+    result tensors (x a copy of x0), the active column ids and whether they are all of them
+    (then no column is gathered or scattered)."""
+    B = b.shape[1]
+    if not callable(rule):
+        RULE.check(rule)
+        rule = RULES[rule]
+    if not torch.isfinite(b).all():
+        raise FloatingPointError(f"{who}: the right-hand side has a non-finite entry")
+    x = torch.zeros_like(b) if x0 is None else x0.clone()
+    iters = torch.zeros(B, dtype=torch.int64, device=b.device)
+    relres = torch.zeros(B, dtype=b.dtype, device=b.device)
+    converged = torch.ones(B, dtype=torch.bool, device=b.device)
+    cols = torch.arange(B, device=b.device)
+    every = active is None or bool(active.all())
+    if not every:
+        cols = cols[active]
+    return rule, x, iters, relres, converged, cols, every
+
+
 def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch.Tensor,
           x0: torch.Tensor | None = None, *, precond: torch.Tensor | None = None,
           tol: float = 1e-6, max_iter: int = 5000,
@@ -83,19 +104,7 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
     Shape: all of x, iterations, converged, relres follow b's column count B.
     """
     n, B = b.shape
-    if not callable(rule):
-        RULE.check(rule)
-        rule = RULES[rule]
-    if not torch.isfinite(b).all():
-        raise FloatingPointError("cg.solve: the right-hand side has a non-finite entry")
-    x = torch.zeros_like(b) if x0 is None else x0.clone()
-    iters = torch.zeros(B, dtype=torch.int64, device=b.device)
-    relres = torch.zeros(B, dtype=b.dtype, device=b.device)
-    converged = torch.ones(B, dtype=torch.bool, device=b.device)
-    cols = torch.arange(B, device=b.device)
-    every = active is None or bool(active.all())      # no column to gather or scatter
-    if not every:
-        cols = cols[active]
+    rule, x, iters, relres, converged, cols, every = _start("cg.solve", b, x0, active, rule)
     if cols.numel() == 0:
         return CGResult(x, iters, converged, relres)
 
@@ -182,20 +191,7 @@ def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torc
 
     Shape: x (n, B), iterations / converged / relres (B,).
     """
-    n, B = b.shape
-    if not callable(rule):
-        RULE.check(rule)
-        rule = RULES[rule]
-    if not torch.isfinite(b).all():
-        raise FloatingPointError("cg.direct: the right-hand side has a non-finite entry")
-    x = torch.zeros_like(b) if x0 is None else x0.clone()
-    iters = torch.zeros(B, dtype=torch.int64, device=b.device)
-    relres = torch.zeros(B, dtype=b.dtype, device=b.device)
-    converged = torch.ones(B, dtype=torch.bool, device=b.device)
-    cols = torch.arange(B, device=b.device)
-    every = active is None or bool(active.all())
-    if not every:
-        cols = cols[active]
+    rule, x, iters, relres, converged, cols, every = _start("cg.direct", b, x0, active, rule)
     if cols.numel() == 0:
         return CGResult(x, iters, converged, relres)
     bb = b if every else b[:, cols]
