@@ -103,16 +103,20 @@ def test_chunks_are_dealt_strided_and_old_run_directories_keep_theirs(tmp_path, 
     assert ids(chunk.plan(ms, 16, workers=2)) == [[0, 2, 4, 6], [1, 3, 5, 7], [8, 10], [9]]
     with pytest.raises(ValueError, match="layout"):
         chunk.plan(ms, 3, layout="random")
-    cfg = config.from_dict({"lattice": {"n": 8, "L": 6.0}, "run": {"C_end": 0.05, "images": False},
-                            "sweep": {"Cs": [0.3, 0.5]}})
+    cfg = config.from_dict({"lattice": {"n": 8, "L": 6.0}, "run": {"C_end": 0.05, "images": False, "batch_size": 2},
+                            "sweep": {"Cs": [0.3, 0.4, 0.5, 0.6]}})
+    assert ids(chunk.plan(cfg.members(), 2)) != ids(chunk.plan(cfg.members(), 2, layout="contiguous"))
     seen = []
     real = chunk.plan
     monkeypatch.setattr(chunk, "plan", lambda *a: (seen.append(a[3]), real(*a))[1])
     out = rundir.run(cfg, tmp_path / "r")
+    files = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file() and p.name != "manifest.json"}
     man = json.loads((out / "manifest.json").read_text())
     assert man["plan"] == "strided" and seen == ["strided"]
     del man["plan"]
     man["status"] = "interrupted"
     (out / "manifest.json").write_text(json.dumps(man))
-    rundir.resume(out)
+    rundir.resume(out)                   # as a run made before the key: its chunks again, contiguous
     assert seen == ["strided", "contiguous"]
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*")
+            if p.is_file() and p.name != "manifest.json"} == files     # the same outputs either way

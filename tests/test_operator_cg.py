@@ -289,3 +289,27 @@ def test_direct_solve_equals_scipy_and_keeps_only_a_guess_that_meets_the_rule(sm
     assert torch.equal(part.x[:, 0], x0[:, 0]) and int(part.iterations[0]) == 0
     assert torch.equal(part.x[:, 1], torch.zeros_like(b[:, 1]))
     assert torch.equal(part.x[:, 2], res.x[:, 2])
+
+
+def test_direct_solve_with_a_check_subset_rule_initial_and_float32(small_lattice):
+    """cg.direct: only the checked columns test their guess (an unchecked exact guess is solved
+    anyway); rule "initial" keeps a guess only if |r| <= tol |r0| (never, for a nonzero r0);
+    float32 columns come back float32 and solved to float32 rounding."""
+    op, mu, alive, wts, b = _system(small_lattice)
+    matvec = stiffness.Stiffness(op, mu).bind(alive)
+    P = precond.FactorPreconditioner(op, mu)
+    P.refresh(torch.arange(3), alive)
+    exact = P(b, torch.arange(3)).double()
+    x0 = exact.clone()
+    res = cg.direct(matvec, b, x0, precond=P, tol=1e-6, check=torch.tensor([True, False, True]))
+    assert res.iterations.tolist() == [0, 1, 0]
+    assert torch.equal(res.x[:, 0], x0[:, 0]) and torch.equal(res.x[:, 2], x0[:, 2])
+    assert torch.equal(res.x[:, 1], exact[:, 1])
+    near = exact * (1 + 1e-9)
+    assert cg.direct(matvec, b, near, precond=P, tol=1e-6, rule="initial").iterations.tolist() == [1, 1, 1]
+    assert cg.direct(matvec, b, near, precond=P, tol=1e-6, rule="rhs").iterations.tolist() == [0, 0, 0]
+    op32 = operator.build(small_lattice, torch.float32)
+    b32 = b.float()
+    r32 = cg.direct(stiffness.Stiffness(op32, mu.float()).bind(alive), b32, precond=P, tol=1e-5)
+    assert r32.x.dtype == torch.float32 and r32.iterations.tolist() == [1, 1, 1]
+    torch.testing.assert_close(r32.x.double(), exact, rtol=1e-5, atol=1e-6)

@@ -35,7 +35,8 @@ def _cli(*args, fault: str | None = None, **kw):
 @pytest.mark.parametrize("solver", [
     pytest.param(b, marks=pytest.mark.skipif(not solvers.installed(b), reason=f"{b} not installed"))
     for b in ("superlu", "cholespy", "cholmod")])
-def test_simulate_stopped_and_continued_is_the_same_run(solver):
+@pytest.mark.parametrize("solve", ["direct", "cg"])
+def test_simulate_stopped_and_continued_is_the_same_run(solver, solve):
     """Cut at arbitrary passes (mid-crack, after a refactor) and continued: equal field by field.
 
     Per backend: the Woodbury ones (superlu, cholespy) refactor, CHOLMOD replays its rank-3
@@ -44,7 +45,7 @@ def test_simulate_stopped_and_continued_is_the_same_run(solver):
     the replay is what holds."""
     lat = tc.make_lattice("random", n=10, L=10.0, seed=0)
     layers = tc.Layers.of([1.0, 0.3, 1.0], [0.01, 0.05, 0.0], [0.5, 0.3, 0.5])
-    s = tc.Settings(C_end=1.6, dt_max=0.005, snapshots=(1.2,), refactor_iters=1, solver=solver)
+    s = tc.Settings(C_end=1.6, dt_max=0.005, snapshots=(1.2,), refactor_iters=1, solver=solver, solve=solve)
     whole = tc.simulate(lat, layers, s)
     assert (whole.n_broken > 0).all()
     assert (whole.state.factor_base > 0).any() == (solver != "cholmod")

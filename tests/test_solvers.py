@@ -233,3 +233,32 @@ def test_direct_solve_tests_the_guess_only_where_it_can_pass(lat, monkeypatch):
     monkeypatch.setattr(stepping, "GUESS_EVERY", 1)
     again = tc.simulate(lat, layers, settings)
     assert sum(calls) == again.solves
+
+
+def test_an_old_run_directory_resumes_with_cg_under_set_and_its_own_config(tmp_path, capsys):
+    """A run directory from before run.solve (no "solve" in its manifest or config.toml) resumes
+    with --set of a key that only says how it runs, and with a config file that has no solve key
+    either (both mean CG there); asking for another method is a one-line error naming the key."""
+    from torchcrack.cli import main
+    text = '[lattice]\nn = 8\nL = 6.0\n[run]\nC_end = 0.05\nimages = false\n'
+    (tmp_path / "c.toml").write_text(text)
+    out = rundir.run(config.from_dict({"lattice": {"n": 8, "L": 6.0}, "run": {"C_end": 0.05, "images": False}}),
+                     tmp_path / "old")
+    man = json.loads((out / "manifest.json").read_text())
+    del man["solve"]
+    man["status"] = "interrupted"
+    (out / "config.toml").write_text("\n".join(l for l in (out / "config.toml").read_text().splitlines()
+                                               if not l.startswith("solve")))
+
+    def as_old():
+        (out / "manifest.json").write_text(json.dumps(man))
+    as_old()
+    assert main(["run", "--resume", str(out), "--set", "run.threads=1", "--quiet"]) == 0
+    assert "solve" not in json.loads((out / "manifest.json").read_text())
+    as_old()
+    assert main(["run", str(tmp_path / "c.toml"), "--resume", str(out), "--quiet"]) == 0
+    as_old()
+    capsys.readouterr()
+    assert main(["run", "--resume", str(out), "--set", 'run.solve="direct"', "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "[run] solve" in err and len(err.splitlines()) == 1

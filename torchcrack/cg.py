@@ -216,7 +216,10 @@ def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torc
     todo = ~kept
     if bool(todo.any()):
         c = cols[todo]
-        x[:, c] = precond(bb[:, todo] if not bool(todo.all()) else bb, c).to(b.dtype)
+        z = precond(bb[:, todo] if not bool(todo.all()) else bb, c).to(b.dtype)
+        if not torch.isfinite(z).all():
+            raise FloatingPointError("cg.direct: the factor solve produced a non-finite value")
+        x[:, c] = z
         iters[c] = 1
         relres[c] = float("nan")
     return CGResult(x, iters, converged, relres)

@@ -75,7 +75,8 @@ def ensure_run(spec: RunSpec, root: Path, quick: bool, overrides: tuple[str, ...
         # read back through load(): keys added to the config since the run was made take their
         # defaults on both sides, so a run stays reusable across versions that only add keys
         try:
-            diff = rundir._settings_diff(rundir.stored_config(d), cfg)
+            stored, manifest = rundir.stored_config(d), json.loads((d / "manifest.json").read_text())
+            diff = rundir._settings_diff(stored, rundir.same_solve(cfg, stored, manifest))
         except (config_mod.ConfigError, json.JSONDecodeError):
             diff = ["config.toml (unreadable)"]
         status = json.loads((d / "manifest.json").read_text()).get("status")

@@ -185,6 +185,19 @@ def stored_config(out: str | Path, manifest: dict | None = None) -> config_mod.C
     return cfg
 
 
+def same_solve(cfg: config_mod.Config, stored: config_mod.Config, manifest: dict) -> config_mod.Config:
+    """``cfg`` with ``[run] solve`` spelled as the stored run's where the two mean one method.
+
+    "auto" and the method it resolves to are one method; and in a config of a run made before
+    the key existed (no "solve" in its manifest), "auto" meant CG. A different method stays
+    as it is, for the caller's diff to name."""
+    method = manifest.get("solve", "cg")
+    mine = "cg" if "solve" not in manifest and cfg.run.solve == "auto" else cfg.run.settings().linear
+    if mine != method or cfg.run.solve == stored.run.solve:
+        return cfg
+    return dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solve=stored.run.solve))
+
+
 def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
            progress: Callable[[dict], None] | None = None) -> Path:
     """Continue the interrupted run in ``out``; finished chunks are not rerun.
@@ -202,6 +215,7 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
     except (config_mod.ConfigError, FileNotFoundError, json.JSONDecodeError) as e:
         raise FileExistsError(f"{str(out)!r} is not a resumable run directory ({e})") from None
     if cfg is not None:
+        cfg = same_solve(cfg, stored, data)
         changed = _settings_diff(stored, cfg)
         if changed:
             key = changed[0]
@@ -346,7 +360,7 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
             sig.raise_if_got()
         runfiles.merge_series([runfiles.series_part(out, c.index) for c in chunks if runfiles.series_part(out, c.index).exists()],
                       out / "series.csv")
-        failed = [m for m, r in results.items() if r["status"] != "complete"]
+        failed = sorted(m for m, r in results.items() if r["status"] != "complete")
         for c in chunks:
             for p in (runfiles.checkpoint_path(out, c.index), checkpoint.previous_of(runfiles.checkpoint_path(out, c.index))):
                 p.unlink(missing_ok=True)

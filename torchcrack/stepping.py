@@ -651,6 +651,8 @@ class _Relaxation:
             m = victim[rows]
             self._unload(rows, m)
             self.precond.broke(rows, m, alive)
+        if self.settings.linear != "cg":      # a direct solve counts no iterations to judge by
+            return
         stale = accept & (iterations > self.settings.refactor_iters)
         if stale.any():
             self.precond.refresh(torch.nonzero(stale).flatten(), alive)

@@ -3,8 +3,8 @@
 Issue 10's bar: the Fig. 7 scene (n = 100, L = 10 sqrt 2, mu = 1, tau = 0.01, Cs = 0.5, seed 0)
 from C = 0 to 10 in at most 0.6x the time of an expert's single-layer CHOLMOD script
 (:mod:`torchcrack.bench.expert`). Both run the same lattice in separate subprocesses, one
-torch/BLAS thread each, alternately (pair k: torchcrack first for even k, the expert first for
-odd k, so a drift of the machine's load falls on both); torchcrack with ``solver = "cholmod"``
+torch/BLAS thread each, alternately (pair k: torchcrack, expert, torchcrack-cg for even k, the
+reverse for odd k, so a drift of the machine's load falls on all); torchcrack with ``solver = "cholmod"``
 and otherwise default settings (``solve = "direct"``), and in the same rotation torchcrack with
 ``solve = "cg"`` (CG around the factor, the default before), whose ratio to the default shows
 what the direct solve buys. Timed inside each child around the simulate call (setup of
