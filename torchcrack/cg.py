@@ -9,6 +9,10 @@ converges (the remaining columns are compacted, so a converged column costs noth
 Stopping rule, per column: ``norm(b - A x) <= tol * norm(b)`` (rule ``"rhs"``, an all-zero
 ``b`` gives ``x = 0`` at once) or ``norm(b - A x) <= tol * norm(b - A x0)`` (rule ``"initial"``). A column still above it after ``max_iter`` iterations is returned
 with ``converged = False``; the caller decides whether that is an error.
+
+:func:`direct` is the same interface for an exact inverse (a direct factor of each A_j):
+the initial guess is tested by the same rule, and a column it does not satisfy gets
+x = M^-1 b from one solve, without the iteration's products with A.
 """
 from __future__ import annotations
 
@@ -57,10 +61,32 @@ class CGResult:
     relres: torch.Tensor
 
 
+def _start(who: str, b: torch.Tensor, x0: torch.Tensor | None, active: torch.Tensor | None, rule):
+    """What :func:`solve` and :func:`direct` begin with: the rule looked up, b checked, the
+    result tensors (x a copy of x0), the active column ids and whether they are all of them
+    (then no column is gathered or scattered)."""
+    B = b.shape[1]
+    if not callable(rule):
+        RULE.check(rule)
+        rule = RULES[rule]
+    if not torch.isfinite(b).all():
+        raise FloatingPointError(f"{who}: the right-hand side has a non-finite entry")
+    x = torch.zeros_like(b) if x0 is None else x0.clone()
+    iters = torch.zeros(B, dtype=torch.int64, device=b.device)
+    relres = torch.zeros(B, dtype=b.dtype, device=b.device)
+    converged = torch.ones(B, dtype=torch.bool, device=b.device)
+    cols = torch.arange(B, device=b.device)
+    every = active is None or bool(active.all())
+    if not every:
+        cols = cols[active]
+    return rule, x, iters, relres, converged, cols, every
+
+
 def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch.Tensor,
           x0: torch.Tensor | None = None, *, precond: torch.Tensor | None = None,
           tol: float = 1e-6, max_iter: int = 5000,
-          active: torch.Tensor | None = None, rule: str | Callable = "rhs") -> CGResult:
+          active: torch.Tensor | None = None, rule: str | Callable = "rhs",
+          check: torch.Tensor | None = None) -> CGResult:
     """Solve ``A_j x_j = b_j`` for every active column j.
 
     Args:
@@ -73,23 +99,12 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
         max_iter: iteration cap per column.
         active: (B,) bool, columns to solve; inactive ones return x0 with 0 iterations.
         rule: ``"rhs"`` or ``"initial"`` (see the module docstring), or an entry of :data:`RULES`.
+        check: unused (CG tests every column's initial guess; the argument of :func:`direct`).
 
     Shape: all of x, iterations, converged, relres follow b's column count B.
     """
     n, B = b.shape
-    if not callable(rule):
-        RULE.check(rule)
-        rule = RULES[rule]
-    if not torch.isfinite(b).all():
-        raise FloatingPointError("cg.solve: the right-hand side has a non-finite entry")
-    x = torch.zeros_like(b) if x0 is None else x0.clone()
-    iters = torch.zeros(B, dtype=torch.int64, device=b.device)
-    relres = torch.zeros(B, dtype=b.dtype, device=b.device)
-    converged = torch.ones(B, dtype=torch.bool, device=b.device)
-    cols = torch.arange(B, device=b.device)
-    every = active is None or bool(active.all())      # no column to gather or scatter
-    if not every:
-        cols = cols[active]
+    rule, x, iters, relres, converged, cols, every = _start("cg.solve", b, x0, active, rule)
     if cols.numel() == 0:
         return CGResult(x, iters, converged, relres)
 
@@ -156,4 +171,55 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
         xx = xx + alpha * p
         r = r - alpha * Ap
         k += 1
+    return CGResult(x, iters, converged, relres)
+
+
+def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch.Tensor,
+           x0: torch.Tensor | None = None, *, precond: Callable, tol: float = 1e-6,
+           active: torch.Tensor | None = None, rule: str | Callable = "rhs",
+           check: torch.Tensor | None = None, **_) -> CGResult:
+    """Solve ``A_j x_j = b_j`` for every active column j with ``precond`` = the exact A_j^-1.
+
+    Same arguments and result as :func:`solve` (``max_iter`` is accepted and unused), with
+    ``precond(R, cols) -> A^-1 R`` a direct factor's solve. Per column: if the initial guess
+    meets the stopping rule it is kept (``iterations`` 0, ``relres`` its residual, what
+    :func:`solve` does at k = 0); otherwise ``x = A^-1 b`` from b itself (``iterations`` 1,
+    ``relres`` NaN: the residual of a direct solve is not computed, which is what saves
+    CG's two products with A and its reductions). Each column's arithmetic depends on that
+    column alone, as in :func:`solve`. ``check`` (B,) bool, optional: only those columns test
+    their guess (one product with A for them); the others are solved at once.
+
+    Shape: x (n, B), iterations / converged / relres (B,).
+    """
+    rule, x, iters, relres, converged, cols, every = _start("cg.direct", b, x0, active, rule)
+    if cols.numel() == 0:
+        return CGResult(x, iters, converged, relres)
+    bb = b if every else b[:, cols]
+    bnorm = colnorm(bb)
+    kept = bnorm == 0
+    test = ~kept if check is None else ~kept & check[cols]
+    if bool(test.any()):
+        t = cols[test]
+        whole = bool(test.all())
+        xt = (x if every else x[:, cols]) if whole else x[:, t]
+        bt = bb if whole else bb[:, test]
+        r = bt - matvec(xt, t)
+        ref = rule(bnorm[test], r)
+        rnorm = colnorm(r)
+        ok = rnorm <= tol * ref
+        relres[t] = rnorm / torch.where(ref > 0, ref, 1.0)
+        kept = kept.clone()
+        kept[test] = ok
+    zero = cols[bnorm == 0]
+    if zero.numel():
+        x[:, zero] = 0.0
+    todo = ~kept
+    if bool(todo.any()):
+        c = cols[todo]
+        z = precond(bb[:, todo] if not bool(todo.all()) else bb, c).to(b.dtype)
+        if not torch.isfinite(z).all():
+            raise FloatingPointError("cg.direct: the factor solve produced a non-finite value")
+        x[:, c] = z
+        iters[c] = 1
+        relres[c] = float("nan")
     return CGResult(x, iters, converged, relres)

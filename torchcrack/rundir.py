@@ -163,10 +163,39 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
             torch_threads=cfg.run.threads or torch.get_num_threads(), status="running",
             writer=dict(pid=os.getpid(), host=runlock.host()), heartbeat=time.time(), resumes=[],
             **config_mod.run_notes(cfg.run.settings(), [m["tau"] for m in cfg.members()]),  # solver, auto choices
+            plan=chunk_mod.LAYOUTS[0],      # how members are dealt to chunks (chunk.plan)
             **(dict(dataset=dict(status="incomplete", path="dataset")) if dataset.wanted(cfg) else {})))
         return _drive(cfg, out, manifest, lock, progress)
     finally:
         lock.release()
+
+
+def stored_config(out: str | Path, manifest: dict | None = None) -> config_mod.Config:
+    """The config.toml of run directory ``out`` as the run uses it.
+
+    ``[run] solve`` comes from the manifest: a run made before that key existed has none
+    there and solved by CG, which its config.toml (read with today's default, ``"auto"``)
+    would not say. Raises config.ConfigError, FileNotFoundError, json.JSONDecodeError."""
+    out = Path(out)
+    cfg = config_mod.load(out / "config.toml")
+    data = json.loads((out / "manifest.json").read_text()) if manifest is None else manifest
+    solve = data.get("solve", "cg")
+    if cfg.run.solve == "auto" and solve != cfg.run.settings().linear:
+        cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solve=solve))
+    return cfg
+
+
+def same_solve(cfg: config_mod.Config, stored: config_mod.Config, manifest: dict) -> config_mod.Config:
+    """``cfg`` with ``[run] solve`` spelled as the stored run's where the two mean one method.
+
+    "auto" and the method it resolves to are one method; and in a config of a run made before
+    the key existed (no "solve" in its manifest), "auto" meant CG. A different method stays
+    as it is, for the caller's diff to name."""
+    method = manifest.get("solve", "cg")
+    mine = "cg" if "solve" not in manifest and cfg.run.solve == "auto" else cfg.run.settings().linear
+    if mine != method or cfg.run.solve == stored.run.solve:
+        return cfg
+    return dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solve=stored.run.solve))
 
 
 def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
@@ -181,11 +210,12 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
     """
     out = Path(out)
     try:
-        stored = config_mod.load(out / "config.toml")
         data = json.loads((out / "manifest.json").read_text())
+        stored = stored_config(out, data)
     except (config_mod.ConfigError, FileNotFoundError, json.JSONDecodeError) as e:
         raise FileExistsError(f"{str(out)!r} is not a resumable run directory ({e})") from None
     if cfg is not None:
+        cfg = same_solve(cfg, stored, data)
         changed = _settings_diff(stored, cfg)
         if changed:
             key = changed[0]
@@ -231,7 +261,11 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
         # tasks run with the backend this run resolved: a worker with another "best installed"
         # one fails loudly (not installed) instead of computing other numbers
         cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solver=manifest.data["solver"]))
-    chunks = chunk_mod.plan(members, cfg.run.batch_size, max(1, cfg.run.workers))
+    # the solve method the run started with (stored_config: a run older than run.solve used CG)
+    cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solve=manifest.data.get("solve", "cg")))
+    # a run directory made before the layout was recorded keeps its contiguous chunks
+    chunks = chunk_mod.plan(members, cfg.run.batch_size, max(1, cfg.run.workers),
+                            manifest.data.get("plan", "contiguous"))
     n_layers, C_end = len(members), cfg.run.C_end
     t0 = time.perf_counter()
     results: dict[int, dict] = {}
@@ -326,7 +360,7 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
             sig.raise_if_got()
         runfiles.merge_series([runfiles.series_part(out, c.index) for c in chunks if runfiles.series_part(out, c.index).exists()],
                       out / "series.csv")
-        failed = [m for m, r in results.items() if r["status"] != "complete"]
+        failed = sorted(m for m, r in results.items() if r["status"] != "complete")
         for c in chunks:
             for p in (runfiles.checkpoint_path(out, c.index), checkpoint.previous_of(runfiles.checkpoint_path(out, c.index))):
                 p.unlink(missing_ok=True)

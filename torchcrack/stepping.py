@@ -33,6 +33,7 @@ from .state import Layers, State
 from .stiffness import Stiffness
 from .warnings import TorchcrackWarning
 
+GUESS_EVERY = 16   # run.solve = "direct": a layer whose guess failed tests it again after this many steps
 EULER_EXACT_BELOW = 0.01  # euler layers with tau < this x dt_max relax with the exact factor (see auto_exact)
 FLOAT32_TOL_FLOOR = 1e-5   # ~100 float32 epsilons: the smallest relative residual float32 CG reliably reaches
 SERIES_COLUMNS = ("member", "step", "C", "dt", "energy", "n_broken", "n_slip", "cg_iters", "rejected")
@@ -54,11 +55,15 @@ class Settings:
         preconditioner: ``"factor"`` or ``"jacobi"``, see :mod:`torchcrack.precond`.
         solver: sparse direct backend of ``"factor"``: ``"auto"`` (the best installed),
             ``"cholmod"``, ``"cholespy"`` or ``"superlu"``, see :mod:`torchcrack.solvers`.
-        refactor_iters: with ``"factor"``, a layer whose solve took more CG iterations
+        refactor_iters: with ``"factor"`` and CG, a layer whose solve took more CG iterations
             than this gets a fresh factor of its current K (a safeguard: the factor with
             its low-rank update is exact, one iteration per solve).
         cg_rule: CG stopping rule, ``"rhs"`` (|r| <= cg_tol |b|, the paper's tolerance) or
             ``"initial"`` (|r| <= cg_tol |r0|, stricter after a good initial guess).
+        solve: how U is solved for: ``"direct"`` (x = K^-1 b from the factor, where the
+            extrapolated guess does not already meet cg_tol by cg_rule; :func:`torchcrack.cg.direct`),
+            ``"cg"`` (CG preconditioned by the factor or Jacobi) or ``"auto"`` (direct with
+            the factor preconditioner, CG with Jacobi).
         locate: how a trial with several candidates is retried: ``"bisection"`` (dt/2) or
             ``"interpolation"`` (dt cut between the first two linearly interpolated
             crossing times of e1; falls back to halving when that does not single one out).
@@ -82,6 +87,7 @@ class Settings:
     locate: str = "interpolation"
     slip_iters: int = 0
     snapshots: tuple[float, ...] = ()
+    solve: str = "auto"
 
     @property
     def torch_dtype(self) -> torch.dtype:
@@ -96,7 +102,15 @@ class Settings:
         self.check()
         return Choices(integrator=relaxation.get(self.integrator),
                        preconditioner=precond.PRECONDITIONERS[self.preconditioner],
-                       cg_rule=cg.RULES[self.cg_rule], locate=LOCATE[self.locate])
+                       cg_rule=cg.RULES[self.cg_rule], locate=LOCATE[self.locate],
+                       linear=LINEAR[self.linear])
+
+    @property
+    def linear(self) -> str:
+        """The solve method in use, ``"direct"`` or ``"cg"`` (``solve`` with ``"auto"`` resolved)."""
+        if self.solve != "auto":
+            return self.solve
+        return "direct" if self.preconditioner == "factor" else "cg"
 
     def targets(self) -> list[float]:
         """Sorted C values the stepper must hit: the snapshots and C_end."""
@@ -111,6 +125,7 @@ class Choices:
     preconditioner: type
     cg_rule: Callable
     locate: Callable
+    linear: Callable = cg.solve
 
 
 @dataclass(frozen=True)
@@ -142,13 +157,13 @@ def auto_exact(settings: Settings, tau: torch.Tensor) -> torch.Tensor:
 
 
 def run_notes(settings: Settings, tau: list[float]) -> dict:
-    """Manifest entries on what the run chose by itself: the solver backend, automatic integrators."""
+    """Manifest entries on what the run chose by itself: the solver backend, the solve method, automatic integrators."""
     exact = auto_exact(settings, torch.tensor(tau, dtype=torch.float64))
     notes = [] if not bool(exact.any()) else [
         f"{settings.integrator} integrator: {int(exact.sum())} layer(s) with tau < {EULER_EXACT_BELOW:g} dt_max "
         "relax with the exact factor at the uncapped dt (quasi-static to within e^-(dt/tau))"]
     return dict(solver=solvers.resolve(settings.solver) if settings.preconditioner == "factor" else "jacobi",
-                notes=notes)
+                solve=settings.linear, notes=notes)
 
 
 class Recorder(Protocol):
@@ -382,7 +397,8 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
             next_target=st.next_target + (reached & ~cascade_new).long(),
             steps=st.steps + 1, rejected=torch.zeros_like(st.rejected),
             first_break=torch.where(remove & torch.isnan(st.first_break), C_try, st.first_break),
-            failed=st.failed, broke_step=broke_step, factor_base=st.factor_base)
+            failed=st.failed, broke_step=broke_step, factor_base=st.factor_base,
+            guess=tr.kept | (st.steps == 0) | ((st.steps + 1) % GUESS_EVERY == 0))
         rejected_before = st.rejected
         any_reject = bool(reject.any())
         retry = choice.locate(st.e1, e1, cand, dt_try, dt_min) if any_reject else None
@@ -503,10 +519,17 @@ def _interpolate(e1_old: torch.Tensor, e1_new: torch.Tensor, cand: torch.Tensor,
 # name -> retry rule of a trial with several candidates (the run.locate setting)
 LOCATE = {"bisection": _halve, "interpolation": _interpolate}
 
+# name -> the linear solve of a trial (the run.solve setting; "auto" resolved by Settings.linear)
+LINEAR = {"direct": cg.direct, "cg": cg.solve}
+SOLVE_RULE = rules.one_of("solve", ("auto", *LINEAR))
+DIRECT_RULE = rules.Rule("solve", lambda v, s: v != "direct" or s.preconditioner == "factor",
+                         '"direct" only with preconditioner = "factor" (Jacobi is no inverse to solve with)')
+
 # the [run] settings' rules, in the order Settings.check applies them
 SETTINGS_RULES = (rules.C_END, rules.DT_MAX, rules.DT_MIN, rules.DT_GROWTH, rules.CG_TOL, rules.CG_MAX_ITER,
                   rules.REFACTOR_ITERS, rules.SLIP_ITERS, rules.SNAPSHOTS, relaxation.RULE, rules.DTYPE,
-                  precond.RULE, cg.RULE, rules.one_of("locate", LOCATE), solvers.RULE, solvers.INSTALLED_RULE)
+                  precond.RULE, cg.RULE, rules.one_of("locate", LOCATE), solvers.RULE, solvers.INSTALLED_RULE,
+                  SOLVE_RULE, DIRECT_RULE)
 
 
 @dataclass(frozen=True)
@@ -520,10 +543,11 @@ class _Trial:
     converged: torch.Tensor
     relres: torch.Tensor
     solves: int
+    kept: torch.Tensor        # (B,) bool: the first solve kept its extrapolated guess
 
 
 class _Relaxation:
-    """Steps 2-3 of a trial: U from one batched CG, slip of W, Kelvin relaxation of u and w."""
+    """Steps 2-3 of a trial: U from one batched solve (direct or CG), slip of W, Kelvin relaxation of u and w."""
 
     def __init__(self, op: StrainOperator, layers: Layers, settings: Settings, alive: torch.Tensor,
                  choice: Choices | None = None, exact: torch.Tensor | None = None, *,
@@ -569,15 +593,19 @@ class _Relaxation:
             if later.numel():
                 self.precond.broke(later, order[later, k], rank > k)
 
-    def solve(self, st: State, C: torch.Tensor, W: torch.Tensor, x0: torch.Tensor, active: torch.Tensor):
+    def solve(self, st: State, C: torch.Tensor, W: torch.Tensor, x0: torch.Tensor, active: torch.Tensor,
+              check: torch.Tensor):
+        """check (B,) bool: the layers that test x0 before a direct solve (CG tests every one)."""
         op, s = self.op, self.settings
         rhs = op.rhs(C, _columns(W), self.load)
-        return cg.solve(self.stiff.bind(st.alive), rhs, _columns(x0), precond=self.precond.apply(st.alive),
-                        tol=s.cg_tol, max_iter=s.cg_max_iter, active=active, rule=self.choice.cg_rule)
+        return self.choice.linear(self.stiff.bind(st.alive), rhs, _columns(x0), precond=self.precond.apply(st.alive),
+                                  tol=s.cg_tol, max_iter=s.cg_max_iter, active=active, rule=self.choice.cg_rule,
+                                  check=check)
 
     def trial(self, st: State, C: torch.Tensor, dt: torch.Tensor, active: torch.Tensor) -> _Trial:
-        sol = self.solve(st, C, st.W, st.U + dt[:, None, None] * st.dUdC, active)
+        sol = self.solve(st, C, st.W, st.U + dt[:, None, None] * st.dUdC, active, st.guess)
         U, iters, conv, relres = _sites(sol.x), sol.iterations, sol.converged, sol.relres
+        kept = sol.iterations == 0
         solves = int(active.sum())
         W = st.W
         slipping = torch.zeros(U.shape[:2], dtype=torch.bool)
@@ -587,7 +615,7 @@ class _Relaxation:
                 again = active & slipping.any(-1)
                 if not again.any():
                     break
-                sol = self.solve(st, C, W, U, again)
+                sol = self.solve(st, C, W, U, again, torch.zeros_like(again))   # W moved: U is no guess
                 U = torch.where(again[:, None, None], _sites(sol.x), U)
                 iters, conv = iters + sol.iterations, conv & sol.converged
                 # a layer's reported residual: its worst solve of the step (columns left
@@ -602,7 +630,7 @@ class _Relaxation:
         u = relaxation.relax(st.u, U, phi)
         w = relaxation.relax(st.w, W, phi) if self.any_slip else st.w
         return _Trial(U=U, u=u, W=W, w=w, slipping=slipping, iterations=iters, converged=conv,
-                      relres=relres, solves=solves)
+                      relres=relres, solves=solves, kept=kept)
 
     def _unload(self, rows: torch.Tensor, m: torch.Tensor) -> None:
         """Triangles m (R,) of layers rows (R,), one per layer, no longer load their vertices."""
@@ -623,6 +651,8 @@ class _Relaxation:
             m = victim[rows]
             self._unload(rows, m)
             self.precond.broke(rows, m, alive)
+        if self.settings.linear != "cg":      # a direct solve counts no iterations to judge by
+            return
         stale = accept & (iterations > self.settings.refactor_iters)
         if stale.any():
             self.precond.refresh(torch.nonzero(stale).flatten(), alive)
