@@ -7,6 +7,8 @@ import pytest
 
 from torchcrack import config, design, rundir
 
+from resume_sweep import _files  # noqa: E402  (every output file but the manifest)
+
 RANDOM = """
 [model]
 mu = 1.0
@@ -110,7 +112,7 @@ def test_chunks_are_dealt_strided_and_old_run_directories_keep_theirs(tmp_path, 
     real = chunk.plan
     monkeypatch.setattr(chunk, "plan", lambda *a: (seen.append(a[3]), real(*a))[1])
     out = rundir.run(cfg, tmp_path / "r")
-    files = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file() and p.name != "manifest.json"}
+    files = _files(out)
     man = json.loads((out / "manifest.json").read_text())
     assert man["plan"] == "strided" and seen == ["strided"]
     del man["plan"]
@@ -118,5 +120,4 @@ def test_chunks_are_dealt_strided_and_old_run_directories_keep_theirs(tmp_path, 
     (out / "manifest.json").write_text(json.dumps(man))
     rundir.resume(out)                   # as a run made before the key: its chunks again, contiguous
     assert seen == ["strided", "contiguous"]
-    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*")
-            if p.is_file() and p.name != "manifest.json"} == files     # the same outputs either way
+    assert _files(out) == files          # the same outputs either way

@@ -93,11 +93,13 @@ def test_batch_vs_alone_checks_each_sampled_layer_against_its_batch_row(monkeypa
     assert backends.batch_vs_alone(**kw)[0]["bitwise"] is False
 
 
-def test_bench_expert_pairs_is_checked():
-    """--pairs belongs to 'bench expert' and must be >= 1 (exit 2, nothing run)."""
+def test_bench_expert_pairs_is_checked(capsys):
+    """--pairs belongs to 'bench expert' and must be >= 1 (exit 2 with that one-line error, nothing run)."""
     from torchcrack import cli
     assert cli.main(["bench", "speed", "--pairs", "2", "--out", "/nonexistent/x"]) == 2
+    assert "an option of 'bench expert' only" in capsys.readouterr().err
     assert cli.main(["bench", "expert", "--pairs", "0", "--out", "/nonexistent/x"]) == 2
+    assert "--pairs must be an integer >= 1, got 0" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -46,8 +46,8 @@ def test_quick_pattern_and_series_figures(tmp_path, capsys):
     manifest = tmp_path / "runs" / "fig09" / "manifest.json"
     before = manifest.stat().st_mtime_ns
     how = {"run.executor": '"dask"', "run.scheduler": '"tcp://127.0.0.1:1"', "run.threads": "3",
-           "run.checkpoint_seconds": "7.0", "run.name": '"elsewhere"', "run.workers": "2", "run.batch_size": "3"}
-    assert rundir.HOW_KEYS <= set(how)
+           "run.checkpoint_seconds": "7.0", "run.name": '"elsewhere"'}
+    assert rundir.HOW_KEYS == set(how)
     again = figures.make(tmp_path, quick=True, only=["fig09"], overrides=tuple(f"{k}={how[k]}" for k in rundir.HOW_KEYS))
     assert again["fig09"]["first_break_C"] == s["fig09"]["first_break_C"] and manifest.stat().st_mtime_ns == before
     capsys.readouterr()

@@ -172,13 +172,16 @@ def test_solve_method_is_checked_recorded_and_kept_by_old_runs(tmp_path, lat):
     cfg = config.from_dict({"lattice": {"n": 8, "L": 6.0}, "run": {"C_end": 0.05, "images": False}})
     rundir.run(cfg, tmp_path / "r")
     man = json.loads((tmp_path / "r" / "manifest.json").read_text())
-    assert man["solve"] == "direct" and rundir.stored_config(tmp_path / "r").run.settings().linear == "direct"
+    stored = config.load(tmp_path / "r" / "config.toml")
+    with_solve = lambda v: config.from_dict({"lattice": {"n": 8, "L": 6.0},
+                                             "run": {"C_end": 0.05, "images": False, "solve": v}})
+    assert man["solve"] == "direct"
+    assert rundir.config_diff(stored, with_solve("direct"), man) == []          # "auto" is direct here
+    assert rundir.config_diff(stored, with_solve("cg"), man) == ["run.solve"]
     del man["solve"]                                   # as written before run.solve existed
-    (tmp_path / "r" / "manifest.json").write_text(json.dumps(man))
-    old = rundir.stored_config(tmp_path / "r")
-    assert old.run.solve == "cg"
-    assert rundir._settings_diff(old, config.from_dict({"lattice": {"n": 8, "L": 6.0},
-                                                        "run": {"C_end": 0.05, "images": False, "solve": "cg"}})) == []
+    assert rundir.solve_method(stored, man) == "cg"
+    assert rundir.config_diff(stored, with_solve("cg"), man) == []
+    assert rundir.config_diff(stored, with_solve("direct"), man) == ["run.solve"]
     # direct and CG are the same run to rounding where the tolerance leaves nothing to the guess
     layers = tc.Layers.of(*map(list, zip(*PARAMS)))
     a = tc.simulate(lat, layers, dataclasses.replace(RUN, cg_tol=1e-12, solve="cg"))
@@ -209,26 +212,43 @@ def test_factor_stays_exact_through_hundreds_of_breaks(op, solver):
 
 def test_direct_solve_tests_the_guess_only_where_it_can_pass(lat, monkeypatch):
     """solve = "direct": a layer tests its extrapolated U (one product with K) after a trial that kept
-    its guess, on the first step and every GUESS_EVERY steps; otherwise it solves at once. Counted on
-    a slipping, cracking layer: products with K = guess tests, far fewer than trials, and every kept
-    guess was a tested one. With GUESS_EVERY = 1 after a failure every trial tests again."""
-    from torchcrack import stepping, stiffness
-    calls = []
+    its guess and removed nothing, on the first step and every GUESS_EVERY steps; otherwise it
+    solves at once. Recorded per solve on two cracking layers (one slipping, one sticky, whose
+    guesses pass until a removal): the products with K are the tested guesses, every kept guess
+    was a tested one, no trial after a removal tests but on the periodic recheck, and few trials
+    that did not keep their guess tested it. With GUESS_EVERY = 1 every trial tests."""
+    from torchcrack import cg, stepping, stiffness
+    calls, seen = [], []
     bind = stiffness.Stiffness.bind
 
     def counting(self, alive):
         mv = bind(self, alive)
         return lambda X, cols: (calls.append(len(cols)), mv(X, cols))[1]
+
+    def recording(*a, check=None, active=None, **kw):
+        res = cg.direct(*a, check=check, active=active, **kw)
+        seen.append((check & active, active, active & (res.iterations == 0)))
+        return res
     monkeypatch.setattr(stiffness.Stiffness, "bind", counting)
-    layers, settings = tc.Layers.of(1.0, 0.01, 0.5), tc.Settings(C_end=1.3, solve="direct")
-    run = tc.simulate(lat, layers, settings)
-    trials = run.solves                      # slip_iters = 0: one solve per trial
-    kept = int((run.series["cg_iters"] == 0).sum())
-    assert run.n_broken[0] > 0 and kept > 100
-    tested_failed = sum(calls) - kept            # >= : rejected trials test too
-    assert tested_failed >= 0
-    # a failed test is followed by untested trials until the next GUESS_EVERY step (or a kept one)
-    assert tested_failed <= (trials - kept) / stepping.GUESS_EVERY + 40, (trials, kept, sum(calls))
+    monkeypatch.setitem(stepping.LINEAR, "direct", recording)
+    layers, settings = tc.Layers.of([1.0, 1.0], [0.01, 0.01], [0.5, math.inf]), tc.Settings(C_end=1.3, solve="direct")
+    states = []
+    run = tc.simulate(lat, layers, settings,
+                      progress=lambda st: states.append((st.broke.clone(), st.guess.clone(), st.steps.clone())))
+    tested = sum(int(t.sum()) for t, _, _ in seen)
+    kept = sum(int(k.sum()) for _, _, k in seen)
+    assert (run.n_broken > 0).all() and sum(calls) == tested
+    assert all(bool((k <= t).all()) for t, _, k in seen)            # kept => tested
+    assert int((run.series["cg_iters"] == 0).sum()) > 100           # the calm stretch keeps its guesses
+    # of the trials that did not keep their guess, few tested it (the rechecks): without the rule, all
+    assert tested - kept < (run.solves - kept) / 4, (tested, kept, run.solves)
+    # the trial after an accepted removal does not test (its extrapolation crosses the removal),
+    # but on the periodic recheck
+    broke = torch.stack([b for b, _, _ in states])
+    guess = torch.stack([g for _, g, _ in states])
+    steps = torch.stack([n for _, _, n in states])
+    assert int(broke.sum()) > 10
+    assert torch.equal(guess[broke], steps[broke] % stepping.GUESS_EVERY == 0)
     calls.clear()
     monkeypatch.setattr(stepping, "GUESS_EVERY", 1)
     again = tc.simulate(lat, layers, settings)

@@ -177,7 +177,7 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
 def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch.Tensor,
            x0: torch.Tensor | None = None, *, precond: Callable, tol: float = 1e-6,
            active: torch.Tensor | None = None, rule: str | Callable = "rhs",
-           check: torch.Tensor | None = None, **_) -> CGResult:
+           check: torch.Tensor | None = None, max_iter: int | None = None) -> CGResult:
     """Solve ``A_j x_j = b_j`` for every active column j with ``precond`` = the exact A_j^-1.
 
     Same arguments and result as :func:`solve` (``max_iter`` is accepted and unused), with
@@ -196,8 +196,9 @@ def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torc
         return CGResult(x, iters, converged, relres)
     bb = b if every else b[:, cols]
     bnorm = colnorm(bb)
-    kept = bnorm == 0
-    test = ~kept if check is None else ~kept & check[cols]
+    zero = bnorm == 0
+    kept = zero.clone()
+    test = ~zero if check is None else ~zero & check[cols]
     if bool(test.any()):
         t = cols[test]
         whole = bool(test.all())
@@ -208,11 +209,9 @@ def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torc
         rnorm = colnorm(r)
         ok = rnorm <= tol * ref
         relres[t] = rnorm / torch.where(ref > 0, ref, 1.0)
-        kept = kept.clone()
         kept[test] = ok
-    zero = cols[bnorm == 0]
-    if zero.numel():
-        x[:, zero] = 0.0
+    if bool(zero.any()):
+        x[:, cols[zero]] = 0.0
     todo = ~kept
     if bool(todo.any()):
         c = cols[todo]

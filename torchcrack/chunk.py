@@ -35,9 +35,10 @@ class Chunk:
 
 
 LAYOUTS = ("strided", "contiguous")
+LAYOUT = LAYOUTS[0]          # new runs' (rundir records it in the manifest)
 
 
-def plan(members: list[dict], batch_size: int, workers: int = 1, layout: str = "strided") -> list[Chunk]:
+def plan(members: list[dict], batch_size: int, workers: int = 1, layout: str = LAYOUT) -> list[Chunk]:
     """Chunks of at most ``batch_size`` layers per seed (and at least ``workers`` parts per seed).
 
     ``layout``: how a seed's members are dealt to its k chunks. ``"strided"`` (the default): chunk j

@@ -75,11 +75,14 @@ def ensure_run(spec: RunSpec, root: Path, quick: bool, overrides: tuple[str, ...
         # read back through load(): keys added to the config since the run was made take their
         # defaults on both sides, so a run stays reusable across versions that only add keys
         try:
-            stored, manifest = rundir.stored_config(d), json.loads((d / "manifest.json").read_text())
-            diff = rundir._settings_diff(stored, rundir.same_solve(cfg, stored, manifest))
-        except (config_mod.ConfigError, json.JSONDecodeError):
+            manifest = json.loads((d / "manifest.json").read_text())
+        except json.JSONDecodeError:
+            manifest = {}
+        try:
+            diff = rundir.config_diff(config_mod.load(d / "config.toml"), cfg, manifest)
+        except config_mod.ConfigError:
             diff = ["config.toml (unreadable)"]
-        status = json.loads((d / "manifest.json").read_text()).get("status")
+        status = manifest.get("status")
         if diff:
             raise FileExistsError(f"run directory {str(d)!r} holds another config than {spec.config} "
                                   f"{' '.join(spec.overrides + tuple(overrides))}{' (quick)' if quick else ''} "

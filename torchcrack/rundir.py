@@ -163,39 +163,30 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
             torch_threads=cfg.run.threads or torch.get_num_threads(), status="running",
             writer=dict(pid=os.getpid(), host=runlock.host()), heartbeat=time.time(), resumes=[],
             **config_mod.run_notes(cfg.run.settings(), [m["tau"] for m in cfg.members()]),  # solver, auto choices
-            plan=chunk_mod.LAYOUTS[0],      # how members are dealt to chunks (chunk.plan)
+            plan=chunk_mod.LAYOUT,          # how members are dealt to chunks (chunk.plan)
             **(dict(dataset=dict(status="incomplete", path="dataset")) if dataset.wanted(cfg) else {})))
         return _drive(cfg, out, manifest, lock, progress)
     finally:
         lock.release()
 
 
-def stored_config(out: str | Path, manifest: dict | None = None) -> config_mod.Config:
-    """The config.toml of run directory ``out`` as the run uses it.
-
-    ``[run] solve`` comes from the manifest: a run made before that key existed has none
-    there and solved by CG, which its config.toml (read with today's default, ``"auto"``)
-    would not say. Raises config.ConfigError, FileNotFoundError, json.JSONDecodeError."""
-    out = Path(out)
-    cfg = config_mod.load(out / "config.toml")
-    data = json.loads((out / "manifest.json").read_text()) if manifest is None else manifest
-    solve = data.get("solve", "cg")
-    if cfg.run.solve == "auto" and solve != cfg.run.settings().linear:
-        cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solve=solve))
-    return cfg
+def solve_method(cfg: config_mod.Config, manifest: dict) -> str:
+    """The solve method ``cfg`` asks of the run whose manifest is ``manifest``: its
+    ``Settings.linear``, except that ``"auto"`` meant CG for a run made before ``run.solve``
+    existed (no "solve" in its manifest, nor in its config.toml)."""
+    if "solve" not in manifest and cfg.run.solve == "auto":
+        return "cg"
+    return cfg.run.settings().linear
 
 
-def same_solve(cfg: config_mod.Config, stored: config_mod.Config, manifest: dict) -> config_mod.Config:
-    """``cfg`` with ``[run] solve`` spelled as the stored run's where the two mean one method.
-
-    "auto" and the method it resolves to are one method; and in a config of a run made before
-    the key existed (no "solve" in its manifest), "auto" meant CG. A different method stays
-    as it is, for the caller's diff to name."""
-    method = manifest.get("solve", "cg")
-    mine = "cg" if "solve" not in manifest and cfg.run.solve == "auto" else cfg.run.settings().linear
-    if mine != method or cfg.run.solve == stored.run.solve:
-        return cfg
-    return dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solve=stored.run.solve))
+def config_diff(stored: config_mod.Config, cfg: config_mod.Config, manifest: dict) -> list[str]:
+    """``table.key`` of every value ``cfg`` changes against the run's own config.toml (``stored``),
+    less the HOW_KEYS; ``run.solve`` as the method each means (the manifest records the run's,
+    like its solver backend), so that "auto" and the method it resolves to are one."""
+    out = [k for k in _settings_diff(stored, cfg) if k != "run.solve"]
+    if solve_method(cfg, manifest) != manifest.get("solve", "cg"):
+        out.append("run.solve")
+    return out
 
 
 def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
@@ -211,18 +202,18 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
     out = Path(out)
     try:
         data = json.loads((out / "manifest.json").read_text())
-        stored = stored_config(out, data)
+        stored = config_mod.load(out / "config.toml")
     except (config_mod.ConfigError, FileNotFoundError, json.JSONDecodeError) as e:
         raise FileExistsError(f"{str(out)!r} is not a resumable run directory ({e})") from None
     if cfg is not None:
-        cfg = same_solve(cfg, stored, data)
-        changed = _settings_diff(stored, cfg)
+        changed = config_diff(stored, cfg, data)
         if changed:
             key = changed[0]
             t, k = key.split(".")
+            has = data.get("solve", "cg") if key == "run.solve" else getattr(getattr(stored, t), k)
             raise config_mod.ConfigError(
                 f"config changed since the run started: [{t}] {k} = {getattr(getattr(cfg, t), k)!r}, "
-                f"the run directory has {getattr(getattr(stored, t), k)!r}" +
+                f"the run directory has {has!r}" +
                 (f" (and {len(changed) - 1} more)" if len(changed) > 1 else ""))
         stored = cfg
     try:
@@ -261,7 +252,7 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
         # tasks run with the backend this run resolved: a worker with another "best installed"
         # one fails loudly (not installed) instead of computing other numbers
         cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solver=manifest.data["solver"]))
-    # the solve method the run started with (stored_config: a run older than run.solve used CG)
+    # the solve method the run started with, as its solver (a run older than run.solve used CG)
     cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solve=manifest.data.get("solve", "cg")))
     # a run directory made before the layout was recorded keeps its contiguous chunks
     chunks = chunk_mod.plan(members, cfg.run.batch_size, max(1, cfg.run.workers),
@@ -392,7 +383,8 @@ def _finish(out: Path, cfg: config_mod.Config, members: list[dict], results: dic
         faults.point("finishing")
         if dataset.wanted(cfg):
             _finish_dataset(out, cfg, members, results, final)
-        manifest.update(**{k: final[k] for k in set(changes) | {"status", "error", "dataset"} if k in final},
+        keys = dict.fromkeys((*changes, "status", "error", "dataset"))      # in a fixed order
+        manifest.update(**{k: final[k] for k in keys if k in final},
                         end=_now(), wall_seconds=round((manifest.data.get("wall_seconds") or 0.0)
                                                        + time.perf_counter() - t0, 3))
     except OSError:

@@ -71,9 +71,9 @@ class State:
         factor_base: (B,) int64, removals folded into the layer's last refactored K (0: the
             unbroken K); the removals after it are the factor's low-rank / downdate history.
         guess: (B,) bool, the next trial tests its extrapolated U before solving (``run.solve =
-            "direct"``; CG always does): set where the last accepted trial kept its guess, on
-            the first step and every GUESS_EVERY steps (see stepping), so the layers whose guess
-            cannot pass (slip or a break in the last step) skip that product with K.
+            "direct"``; CG always does): set where the last accepted trial kept its guess and
+            removed nothing, on the first step and every GUESS_EVERY steps (see stepping), so a
+            layer that just broke, or whose last test failed (it slips), skips that product with K.
     """
 
     C: torch.Tensor

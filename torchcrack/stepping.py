@@ -125,7 +125,7 @@ class Choices:
     preconditioner: type
     cg_rule: Callable
     locate: Callable
-    linear: Callable = cg.solve
+    linear: Callable
 
 
 @dataclass(frozen=True)
@@ -398,7 +398,8 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
             steps=st.steps + 1, rejected=torch.zeros_like(st.rejected),
             first_break=torch.where(remove & torch.isnan(st.first_break), C_try, st.first_break),
             failed=st.failed, broke_step=broke_step, factor_base=st.factor_base,
-            guess=tr.kept | (st.steps == 0) | ((st.steps + 1) % GUESS_EVERY == 0))
+            # a removal changes K: the guess extrapolated over it cannot pass
+            guess=(tr.kept & ~remove) | (st.steps == 0) | ((st.steps + 1) % GUESS_EVERY == 0))
         rejected_before = st.rejected
         any_reject = bool(reject.any())
         retry = choice.locate(st.e1, e1, cand, dt_try, dt_min) if any_reject else None
