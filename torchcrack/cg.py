@@ -35,6 +35,14 @@ def colnorm(a: torch.Tensor) -> torch.Tensor:
     return coldot(a, a).sqrt()
 
 
+def _finite_rhs(who: str, bnorm: torch.Tensor) -> None:
+    """Raise on a right-hand side column with a non-finite entry, from its norm (k,): a NaN or
+    inf entry makes the norm non-finite (so does an entry beyond ~1e154, whose square
+    overflows), at the cost of a (k,) test instead of a pass over the whole block."""
+    if not bool(torch.isfinite(bnorm).all()):
+        raise FloatingPointError(f"{who}: the right-hand side has a non-finite entry")
+
+
 # name -> the norm a column's residual is measured against, from (norm(b), r0 = b - A x0)
 RULES: dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {
     "rhs": lambda bnorm, r0: bnorm,
@@ -62,15 +70,13 @@ class CGResult:
 
 
 def _start(who: str, b: torch.Tensor, x0: torch.Tensor | None, active: torch.Tensor | None, rule):
-    """What :func:`solve` and :func:`direct` begin with: the rule looked up, b checked, the
+    """What :func:`solve` and :func:`direct` begin with: the rule looked up, the
     result tensors (x a copy of x0), the active column ids and whether they are all of them
     (then no column is gathered or scattered)."""
     B = b.shape[1]
     if not callable(rule):
         RULE.check(rule)
         rule = RULES[rule]
-    if not torch.isfinite(b).all():
-        raise FloatingPointError(f"{who}: the right-hand side has a non-finite entry")
     x = torch.zeros_like(b) if x0 is None else x0.clone()
     iters = torch.zeros(B, dtype=torch.int64, device=b.device)
     relres = torch.zeros(B, dtype=b.dtype, device=b.device)
@@ -111,6 +117,7 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
     bb = b if every else b[:, cols]
     xx = x if every else x[:, cols]
     bnorm = colnorm(bb)
+    _finite_rhs("cg.solve", bnorm)
     zero = bnorm == 0
     if zero.any():
         x[:, cols[zero]] = 0.0
@@ -196,6 +203,7 @@ def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torc
         return CGResult(x, iters, converged, relres)
     bb = b if every else b[:, cols]
     bnorm = colnorm(bb)
+    _finite_rhs("cg.direct", bnorm)
     zero = bnorm == 0
     kept = zero.clone()
     test = ~zero if check is None else ~zero & check[cols]
@@ -216,7 +224,9 @@ def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torc
     if bool(todo.any()):
         c = cols[todo]
         z = precond(bb[:, todo] if not bool(todo.all()) else bb, c).to(b.dtype)
-        if not torch.isfinite(z).all():
+        # per-column sums: a NaN or inf entry makes its column's sum non-finite (as would an
+        # overflowing one), one pass over z without a boolean block
+        if not bool(torch.isfinite(z.sum(0)).all()):
             raise FloatingPointError("cg.direct: the factor solve produced a non-finite value")
         x[:, c] = z
         iters[c] = 1

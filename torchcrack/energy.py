@@ -18,12 +18,22 @@ def e1(modes: torch.Tensor, C: torch.Tensor, mu: torch.Tensor) -> torch.Tensor:
         (B, M) e1 = kappa/2 (a + C)^2 + mu/2 (b^2 + c^2), in units of kappa.
     """
     a, b, c = modes
-    return (0.5 * KAPPA * (a + C) ** 2 + 0.5 * mu * (b * b + c * c)).T
+    # the operations of kappa/2 (a + C)^2 + (mu/2) (b b + c c) in that order, in place (x ** 2 is
+    # x * x in torch): the same rounding with three temporaries instead of eight
+    vol = a + C
+    vol.mul_(vol).mul_(0.5 * KAPPA)
+    shear = b * b
+    shear.add_(c * c).mul_(0.5 * mu)
+    return vol.add_(shear).T
 
 
 def e2(u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """Bottom-spring energy density per site, k2/2 |u - w|^2. u, w: (B, N, 2) -> (B, N)."""
-    return 0.5 * K2 * ((u - w) ** 2).sum(-1)
+    d = u - w
+    dx, dy = d[..., 0], d[..., 1]
+    # the two squares added directly: the same rounding as a sum over the axis of length 2
+    # (0 + a + b = a + b), without torch's reduction over a short inner axis (~10x slower)
+    return 0.5 * K2 * (dx * dx + dy * dy)
 
 
 def total(op: StrainOperator, e1_tri: torch.Tensor, alive: torch.Tensor,

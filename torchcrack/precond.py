@@ -160,6 +160,12 @@ class Downdated(_Factors):
         super().__init__(op, mu, solver)
         self.shared = set(self.factors)          # base factors: copied before a downdate
         self.downdates = 0
+        # each triangle's unknowns in ascending order, and its strain rows in that order: the
+        # columns of C in canonical CSC form, as scipy's triplet constructor would sort them
+        order = np.argsort(self._dofs, axis=1)
+        self._rows = np.take_along_axis(self._dofs, order, 1).astype(np.int32)               # (M, 6)
+        self._coef_rows = np.take_along_axis(self._coef, order[:, None, :], 2)              # (M, 3, 6)
+        self._indptr = np.array([0, 6, 12, 18], dtype=np.int32)
 
     def broke(self, layers: torch.Tensor, triangles: torch.Tensor, alive: torch.Tensor) -> None:
         """Triangle ``triangles[i]`` of layer ``layers[i]`` was removed; alive (B, M) is after the removals."""
@@ -167,9 +173,10 @@ class Downdated(_Factors):
             f = int(self.owner[b])
             if f in self.shared:
                 self._own(b, self.factors[f].copy())
-            # K_b -= G_m^T D G_m = C C^T with C = G_m^T D^1/2, (2N, 3) with 6 rows filled
-            vals = (self._coef[m] * np.sqrt(self._weights(m, b))[:, None]).T      # (6, 3)
-            C = sp.csc_matrix((vals.ravel(), (np.repeat(self._dofs[m], 3), np.tile(np.arange(3), 6))),
+            # K_b -= G_m^T D G_m = C C^T with C = G_m^T D^1/2, (2N, 3) with 6 rows filled; built
+            # from its CSC arrays (a tenth of the triplet constructor's cost, the same matrix)
+            vals = self._coef_rows[m] * np.sqrt(self._weights(m, b))[:, None]      # (3, 6): column k of C
+            C = sp.csc_matrix((vals.ravel(), np.tile(self._rows[m], 3), self._indptr),
                               shape=(self.op.n_unknowns, 3))
             self.factors[int(self.owner[b])].downdate(C)
             self.downdates += 1

@@ -127,6 +127,9 @@ class State:
         out = {}
         for f in dataclasses.fields(self):
             a, b = getattr(self, f.name), getattr(new, f.name)
+            if a is b:          # a field the pass did not replace (failed, factor_base, ...)
+                out[f.name] = a
+                continue
             k = keep.reshape(-1, *([1] * (a.dim() - 1)))
             out[f.name] = torch.where(k, b, a)
         return State(**out)

@@ -599,7 +599,11 @@ class _Relaxation:
         """check (B,) bool: the layers that test x0 before a direct solve (CG tests every one)."""
         op, s = self.op, self.settings
         rhs = op.rhs(C, _columns(W), self.load)
-        return self.choice.linear(self.stiff.bind(st.alive), rhs, _columns(x0), precond=self.precond.apply(st.alive),
+        alive = st.alive
+        # bound on first use: a direct solve that tests no guess makes no product with K, and
+        # binding a mask after a removal gathers every broken triangle's rows
+        matvec = lambda X, cols: self.stiff.bind(alive)(X, cols)
+        return self.choice.linear(matvec, rhs, _columns(x0), precond=self.precond.apply(st.alive),
                                   tol=s.cg_tol, max_iter=s.cg_max_iter, active=active, rule=self.choice.cg_rule,
                                   check=check)
 

@@ -89,12 +89,14 @@ class Stiffness:
                         all=len(groups) == 1, groups=groups)
 
         def matvec(X: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
-            if len(cols) == B:                     # all layers: one table per bind
-                c = cache.get("full") or cache.setdefault("full", tables(cols))
-            else:
-                if cache.get("cols") is not cols:
-                    cache.update(part=tables(cols), cols=cols)
-                c = cache["part"]
+            # one table per set of columns per bind: the loop's passes without a removal test
+            # the same few layers' guesses again and again (a tuple of a handful of ints is cheap)
+            key = "full" if len(cols) == B else tuple(cols.tolist())
+            c = cache.get(key)
+            if c is None:
+                if len(cache) >= 64:           # bounded: a long stretch without removals
+                    cache.clear()
+                c = cache[key] = tables(cols)
             if c["all"]:
                 Y = spmm(c["groups"][0][1], X)
             else:
