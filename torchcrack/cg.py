@@ -69,15 +69,16 @@ class CGResult:
     relres: torch.Tensor
 
 
-def _start(who: str, b: torch.Tensor, x0: torch.Tensor | None, active: torch.Tensor | None, rule):
+def _start(who: str, b: torch.Tensor, x0: torch.Tensor | None, active: torch.Tensor | None, rule,
+           copy: bool = True):
     """What :func:`solve` and :func:`direct` begin with: the rule looked up, the
-    result tensors (x a copy of x0), the active column ids and whether they are all of them
-    (then no column is gathered or scattered)."""
+    result tensors (x a copy of x0, or with ``copy=False`` x0 itself, never to be written),
+    the active column ids and whether they are all of them (then no column is gathered or scattered)."""
     B = b.shape[1]
     if not callable(rule):
         RULE.check(rule)
         rule = RULES[rule]
-    x = torch.zeros_like(b) if x0 is None else x0.clone()
+    x = torch.zeros_like(b) if x0 is None else x0.clone() if copy else x0
     iters = torch.zeros(B, dtype=torch.int64, device=b.device)
     relres = torch.zeros(B, dtype=b.dtype, device=b.device)
     converged = torch.ones(B, dtype=torch.bool, device=b.device)
@@ -198,9 +199,11 @@ def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torc
 
     Shape: x (n, B), iterations / converged / relres (B,).
     """
-    rule, x, iters, relres, converged, cols, every = _start("cg.direct", b, x0, active, rule)
+    # x0 itself until a column of it is written: a batch whose every column is solved
+    # returns the solutions as they come, without a copy of x0 to overwrite
+    rule, x, iters, relres, converged, cols, every = _start("cg.direct", b, x0, active, rule, copy=False)
     if cols.numel() == 0:
-        return CGResult(x, iters, converged, relres)
+        return CGResult(x.clone() if x0 is not None else x, iters, converged, relres)
     bb = b if every else b[:, cols]
     bnorm = colnorm(bb)
     _finite_rhs("cg.direct", bnorm)
@@ -218,9 +221,12 @@ def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torc
         ok = rnorm <= tol * ref
         relres[t] = rnorm / torch.where(ref > 0, ref, 1.0)
         kept[test] = ok
+    todo = ~kept
+    solved_all = every and bool(todo.all())
+    if not solved_all and x0 is not None:
+        x = x.clone()
     if bool(zero.any()):
         x[:, cols[zero]] = 0.0
-    todo = ~kept
     if bool(todo.any()):
         c = cols[todo]
         z = precond(bb[:, todo] if not bool(todo.all()) else bb, c).to(b.dtype)
@@ -228,7 +234,10 @@ def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torc
         # overflowing one), one pass over z without a boolean block
         if not bool(torch.isfinite(z.sum(0)).all()):
             raise FloatingPointError("cg.direct: the factor solve produced a non-finite value")
-        x[:, c] = z
+        if solved_all:
+            x = z
+        else:
+            x[:, c] = z
         iters[c] = 1
         relres[c] = float("nan")
     return CGResult(x, iters, converged, relres)
