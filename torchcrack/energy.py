@@ -24,7 +24,8 @@ def e1(modes: torch.Tensor, C: torch.Tensor, mu: torch.Tensor) -> torch.Tensor:
     vol.mul_(vol).mul_(0.5 * KAPPA)
     shear = b * b
     shear.add_(c * c).mul_(0.5 * mu)
-    return vol.add_(shear).T
+    # rows made contiguous once: every later use reduces or masks along the triangles of a layer
+    return vol.add_(shear).T.contiguous()
 
 
 def e2(u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
