@@ -313,3 +313,93 @@ def test_direct_solve_with_a_check_subset_rule_initial_and_float32(small_lattice
     r32 = cg.direct(stiffness.Stiffness(op32, mu.float()).bind(alive), b32, precond=P, tol=1e-5)
     assert r32.x.dtype == torch.float32 and r32.iterations.tolist() == [1, 1, 1]
     torch.testing.assert_close(r32.x.double(), exact, rtol=1e-5, atol=1e-6)
+
+
+def test_solves_raise_on_a_non_finite_right_hand_side_or_solution(small_lattice):
+    """A NaN or inf in an active column of b is a FloatingPointError naming it, for CG and for the
+    direct solve (it is caught from the column norms); an inactive column is not the solve's
+    business. A factor that returns a non-finite value is an error too."""
+    op, mu, alive, wts, b = _system(small_lattice)
+    matvec = stiffness.Stiffness(op, mu).bind(alive)
+    P = precond.FactorPreconditioner(op, mu)
+    P.refresh(torch.arange(3), alive)
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        bb = b.clone()
+        bb[7, 1] = bad
+        for f in (cg.solve, cg.direct):
+            with pytest.raises(FloatingPointError, match="right-hand side has a non-finite entry"):
+                f(matvec, bb, precond=P, tol=1e-8)
+            skip = f(matvec, bb, precond=P, tol=1e-8, active=torch.tensor([True, False, True]))
+            assert torch.isfinite(skip.x[:, [0, 2]]).all() and torch.equal(skip.x[:, 1], torch.zeros_like(b[:, 1]))
+    nan_factor = lambda R, c: torch.full_like(R, float("nan"))
+    with pytest.raises(FloatingPointError, match="factor solve produced a non-finite value"):
+        cg.direct(matvec, b, precond=nan_factor, tol=1e-8)
+
+
+def test_direct_solve_leaves_x0_alone_and_returns_the_solutions_of_a_fully_solved_batch(small_lattice):
+    """cg.direct never writes into x0; with every column solved its x is the factor's solutions
+    themselves (the same bits as a column-by-column write), with any mix of kept, zero and solved
+    columns the kept ones are x0's and the zero ones 0."""
+    op, mu, alive, wts, b = _system(small_lattice)
+    matvec = stiffness.Stiffness(op, mu).bind(alive)
+    P = precond.FactorPreconditioner(op, mu)
+    P.refresh(torch.arange(3), alive)
+    exact = P(b, torch.arange(3))
+    x0 = torch.randn(b.shape, dtype=f64, generator=torch.Generator().manual_seed(3))
+    keep = x0.clone()
+    allsolved = cg.direct(matvec, b, x0, precond=P, tol=1e-8)
+    assert allsolved.iterations.tolist() == [1, 1, 1] and torch.equal(allsolved.x, exact)
+    x0[:, 1] = exact[:, 1]
+    keep = x0.clone()
+    bz = b.clone()
+    bz[:, 2] = 0.0
+    mixed = cg.direct(matvec, bz, x0, precond=P, tol=1e-8)
+    assert mixed.iterations.tolist() == [1, 0, 0]
+    assert torch.equal(mixed.x[:, 0], exact[:, 0]) and torch.equal(mixed.x[:, 1], keep[:, 1])
+    assert torch.equal(mixed.x[:, 2], torch.zeros_like(b[:, 2]))
+    assert torch.equal(x0, keep)                       # x0 itself untouched
+    assert mixed.x.data_ptr() != x0.data_ptr()
+
+
+def test_bound_matvec_is_right_for_every_column_subset_in_any_order(small_lattice):
+    """One bind serves any sequence of column subsets (its tables are cached per subset): each
+    product equals the dense K of its layers, also when a subset comes back as a new tensor."""
+    op = operator.build(small_lattice)
+    B = 4
+    mu = torch.tensor([1.0, 0.1, 1.0, 3.0], dtype=f64)
+    alive = torch.rand(B, op.n_triangles, generator=torch.Generator().manual_seed(4)) > 0.2
+    X = torch.randn(op.n_unknowns, B, dtype=f64, generator=torch.Generator().manual_seed(5))
+    mv = stiffness.Stiffness(op, mu).bind(alive)
+    dense = [op.dense(float(mu[b]), alive[b].numpy()) for b in range(B)]
+    for cols in ([0, 2], [1], [0, 2], [3, 1], [0, 1, 2, 3], [2], [0, 2]):
+        c = torch.tensor(cols)
+        Y = mv(X[:, c], c)
+        for i, b in enumerate(cols):
+            assert torch.allclose(Y[:, i], dense[b] @ X[:, b], rtol=1e-12, atol=1e-11), (cols, b)
+
+
+def test_downdate_matrix_is_the_canonical_csc_of_the_triangle(small_lattice):
+    """The rank-3 downdate C = G_m^T D^1/2 built from its CSC arrays equals, array for array, the
+    canonical matrix scipy's triplet constructor gives (sorted rows, no duplicates), and
+    C C^T is the triangle's share of K."""
+    import scipy.sparse as sp
+    op = operator.build(small_lattice)
+    P = precond.Downdated(op, torch.tensor([1.3], dtype=f64)) if solvers.installed("cholmod") else None
+    if P is None:
+        pytest.skip("CHOLMOD (scikit-sparse) not installed")
+    full = stiffness.assemble(op, 1.3)
+    for m in range(op.n_triangles):
+        w = P._weights(m, 0)
+        v = (P._coef[m] * np.sqrt(w)[:, None]).T
+        want = sp.csc_matrix((v.ravel(), (np.repeat(P._dofs[m], 3), np.tile(np.arange(3), 6))),
+                             shape=(op.n_unknowns, 3))
+        vals = P._coef_rows[m] * np.sqrt(w)[:, None]
+        got = sp.csc_matrix((vals.ravel(), np.tile(P._rows[m], 3), P._indptr), shape=(op.n_unknowns, 3))
+        assert got.has_sorted_indices and np.array_equal(got.indptr, want.indptr)
+        assert np.array_equal(got.indices, want.indices) and np.array_equal(got.data, want.data)
+    alive = np.ones(op.n_triangles, bool)
+    alive[5] = False
+    share = (full - stiffness.assemble(op, 1.3, alive)).toarray()
+    vals = P._coef_rows[5] * np.sqrt(P._weights(5, 0))[:, None]
+    C = sp.csc_matrix((vals.ravel(), np.tile(P._rows[5], 3), P._indptr), shape=(op.n_unknowns, 3))
+    assert np.allclose((C @ C.T).toarray(), share, rtol=1e-12, atol=1e-13)
