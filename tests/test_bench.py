@@ -173,3 +173,19 @@ def test_dataset_cost_section_of_bench_speed(spd):
     lat = __import__("torchcrack").make_lattice("random", 24, 10.0, 0.5, 0)
     frac = dataset_cost.synthetic_pattern(lat).mean()
     assert 0.03 < frac < 0.3                                   # a crack network, not an empty or a full mask
+
+
+def test_identity_harness_sees_a_changed_bit_and_nothing_else():
+    """bench/identity.py's comparison: a run compared with itself is identical, NaN equals NaN,
+    and a one-ulp change of one value, a dtype change and a missing array are each reported by key."""
+    from torchcrack.bench import identity
+    ref = identity.outputs("jacobi")
+    assert identity.differences(ref, identity.outputs("jacobi")) == []
+    assert identity.differences({"x": np.array([np.nan, 1.0])}, {"x": np.array([np.nan, 1.0])}) == []
+    new = dict(ref)
+    e = ref["series.energy"].copy()
+    e[len(e) // 2] = np.nextafter(e[len(e) // 2], np.inf)
+    new["series.energy"] = e
+    new["state.steps"] = ref["state.steps"].astype(np.int32)
+    del new["status"]
+    assert identity.differences(ref, new) == ["series.energy", "state.steps", "status"]
