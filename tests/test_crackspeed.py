@@ -99,3 +99,25 @@ def test_junction_angle_of_a_crack_from_the_side_of_another(deg):
     assert ang == pytest.approx([deg], abs=1.0)
     # the same geometry without the arrest (the new crack runs straight on): no junction
     assert len(crackspeed.junction_angles(old, C1, A)) == 0
+
+
+def test_from_run_reads_a_run_directory_as_the_run_in_memory(tmp_path):
+    """crackspeed.from_run(run_dir, member) gives the branches of that member's removals in the
+    directory, which are those of the same layers simulated in memory (lattice seed per member,
+    the removal order and C of each removal), so a run on disk and its API call agree."""
+    from torchcrack import config, rundir
+    cfg = config.from_dict({"lattice": {"n": 14, "L": 8.0}, "model": {"mu": 1.0, "tau": 0.01},
+                            "run": {"C_end": 1.6, "images": False},
+                            "sweep": {"Cs": [0.4, 0.6], "seed": [0, 1]}})
+    out = rundir.run(cfg, tmp_path / "r")
+    members = cfg.members()
+    for m in members:
+        lat = make_lattice("random", 14, 8.0, 0.5, m["seed"])
+        rec = MemoryRecorder()
+        simulate(lat, Layers.of(m["mu"], m["tau"], m["Cs"]), Settings(C_end=1.6), recorder=rec)
+        rem = rec.removal_table()
+        assert len(rem["triangle"]) > 20                          # the layer cracked
+        want = crackspeed.of_removals({"points": lat.points, "triangles": lat.triangles}, rem, 8.0 / 14)
+        got = crackspeed.from_run(out, m["member"])
+        assert len(got) == len(want) > 0
+        assert got == want                                        # frozen dataclasses of floats and ints
