@@ -327,7 +327,7 @@ def test_solves_raise_on_a_non_finite_right_hand_side_or_solution(small_lattice)
         bb = b.clone()
         bb[7, 1] = bad
         for f in (cg.solve, cg.direct):
-            with pytest.raises(FloatingPointError, match="right-hand side has a non-finite entry"):
+            with pytest.raises(FloatingPointError, match="right-hand side has a non-finite"):
                 f(matvec, bb, precond=P, tol=1e-8)
             skip = f(matvec, bb, precond=P, tol=1e-8, active=torch.tensor([True, False, True]))
             assert torch.isfinite(skip.x[:, [0, 2]]).all() and torch.equal(skip.x[:, 1], torch.zeros_like(b[:, 1]))
@@ -347,8 +347,12 @@ def test_direct_solve_leaves_x0_alone_and_returns_the_solutions_of_a_fully_solve
     exact = P(b, torch.arange(3))
     x0 = torch.randn(b.shape, dtype=f64, generator=torch.Generator().manual_seed(3))
     keep = x0.clone()
+    b_before = b.clone()
     allsolved = cg.direct(matvec, b, x0, precond=P, tol=1e-8)
     assert allsolved.iterations.tolist() == [1, 1, 1] and torch.equal(allsolved.x, exact)
+    assert torch.equal(x0, keep) and allsolved.x.data_ptr() != x0.data_ptr() and torch.equal(b, b_before)
+    echo = cg.direct(matvec, b, x0, precond=lambda R, c: R, tol=1e-8)     # a "factor" that returns its input
+    assert echo.x.untyped_storage().data_ptr() != b.untyped_storage().data_ptr() and torch.equal(echo.x, b)
     x0[:, 1] = exact[:, 1]
     keep = x0.clone()
     bz = b.clone()

@@ -40,7 +40,7 @@ def _finite_rhs(who: str, bnorm: torch.Tensor) -> None:
     inf entry makes the norm non-finite (so does an entry beyond ~1e154, whose square
     overflows), at the cost of a (k,) test instead of a pass over the whole block."""
     if not bool(torch.isfinite(bnorm).all()):
-        raise FloatingPointError(f"{who}: the right-hand side has a non-finite entry")
+        raise FloatingPointError(f"{who}: the right-hand side has a non-finite (or overflowing) entry")
 
 
 # name -> the norm a column's residual is measured against, from (norm(b), r0 = b - A x0)
@@ -109,6 +109,10 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
         check: unused (CG tests every column's initial guess; the argument of :func:`direct`).
 
     Shape: all of x, iterations, converged, relres follow b's column count B.
+
+    Raises FloatingPointError when an active column of b has a non-finite entry, detected from
+    its norm, so an entry whose square overflows (beyond ~1e154 in float64, ~1e19 in float32)
+    counts as one; inactive columns are not looked at.
     """
     n, B = b.shape
     rule, x, iters, relres, converged, cols, every = _start("cg.solve", b, x0, active, rule)
@@ -197,7 +201,10 @@ def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torc
     column alone, as in :func:`solve`. ``check`` (B,) bool, optional: only those columns test
     their guess (one product with A for them); the others are solved at once.
 
-    Shape: x (n, B), iterations / converged / relres (B,).
+    Shape: x (n, B), iterations / converged / relres (B,). With every column solved, x is the
+    tensor ``precond`` returned (the factors' own, column-major for B > 1) unless that shares b's
+    storage; x0 and b are never written. Raises FloatingPointError as :func:`solve` does, and
+    when the factor's solution has a non-finite (or overflowing) entry.
     """
     # x0 itself until a column of it is written: a batch whose every column is solved
     # returns the solutions as they come, without a copy of x0 to overwrite
@@ -234,8 +241,8 @@ def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torc
         # overflowing one), one pass over z without a boolean block
         if not bool(torch.isfinite(z.sum(0)).all()):
             raise FloatingPointError("cg.direct: the factor solve produced a non-finite value")
-        if solved_all:
-            x = z
+        if solved_all:      # the factor's own tensor (any layout), unless it is b's storage
+            x = z.clone() if z.untyped_storage().data_ptr() == b.untyped_storage().data_ptr() else z
         else:
             x[:, c] = z
         iters[c] = 1

@@ -18,14 +18,14 @@ def e1(modes: torch.Tensor, C: torch.Tensor, mu: torch.Tensor) -> torch.Tensor:
         (B, M) e1 = kappa/2 (a + C)^2 + mu/2 (b^2 + c^2), in units of kappa.
     """
     a, b, c = modes
-    # the operations of kappa/2 (a + C)^2 + (mu/2) (b b + c c) in that order, in place (x ** 2 is
-    # x * x in torch): the same rounding with three temporaries instead of eight
+    # the operations of kappa/2 (a + C)^2 + (mu/2) (b b + c c) in that order (x ** 2 is x * x in
+    # torch), in place where the shape and dtype cannot change: the same rounding, fewer temporaries
     vol = a + C
     vol.mul_(vol).mul_(0.5 * KAPPA)
     shear = b * b
-    shear.add_(c * c).mul_(0.5 * mu)
+    shear.add_(c * c)
     # rows made contiguous once: every later use reduces or masks along the triangles of a layer
-    return vol.add_(shear).T.contiguous()
+    return (vol + 0.5 * mu * shear).T.contiguous()
 
 
 def e2(u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -33,7 +33,7 @@ def e2(u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     d = u - w
     dx, dy = d[..., 0], d[..., 1]
     # the two squares added directly: the same rounding as a sum over the axis of length 2
-    # (0 + a + b = a + b), without torch's reduction over a short inner axis (~10x slower)
+    # (0 + a + b = a + b), without torch's reduction over a short inner axis (about 8x slower)
     return 0.5 * K2 * (dx * dx + dy * dy)
 
 

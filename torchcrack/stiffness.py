@@ -94,7 +94,7 @@ class Stiffness:
             key = "full" if len(cols) == B else tuple(cols.tolist())
             c = cache.get(key)
             if c is None:
-                if len(cache) >= 64:           # bounded: a long stretch without removals
+                if len(cache) >= 8:            # bounded: each holds its columns' broken triangles
                     cache.clear()
                 c = cache[key] = tables(cols)
             if c["all"]:
