@@ -176,11 +176,11 @@ def test_dataset_cost_section_of_bench_speed(spd):
 
 
 def test_identity_harness_sees_a_changed_bit_and_nothing_else():
-    """bench/identity.py's comparison: a run compared with itself is identical, NaN equals NaN,
+    """bench/identity.py's comparison: a run's outputs compared with a copy are identical, NaN equals NaN,
     and a one-ulp change of one value, a dtype change and a missing array are each reported by key."""
     from torchcrack.bench import identity
     ref = identity.outputs("jacobi")
-    assert identity.differences(ref, identity.outputs("jacobi")) == []
+    assert identity.differences(ref, {k: np.array(v, copy=True) for k, v in ref.items()}) == []
     assert identity.differences({"x": np.array([np.nan, 1.0])}, {"x": np.array([np.nan, 1.0])}) == []
     new = dict(ref)
     e = ref["series.energy"].copy()

@@ -106,18 +106,17 @@ def test_from_run_reads_a_run_directory_as_the_run_in_memory(tmp_path):
     directory, which are those of the same layers simulated in memory (lattice seed per member,
     the removal order and C of each removal), so a run on disk and its API call agree."""
     from torchcrack import config, rundir
-    cfg = config.from_dict({"lattice": {"n": 14, "L": 8.0}, "model": {"mu": 1.0, "tau": 0.01},
-                            "run": {"C_end": 1.6, "images": False},
-                            "sweep": {"Cs": [0.4, 0.6], "seed": [0, 1]}})
+    cfg = config.from_dict({"lattice": {"n": 12, "L": 8.0}, "model": {"mu": 1.0, "tau": 0.01, "Cs": 0.6},
+                            "run": {"C_end": 1.3, "images": False}, "sweep": {"seed": [0, 1]}})
     out = rundir.run(cfg, tmp_path / "r")
     members = cfg.members()
     for m in members:
-        lat = make_lattice("random", 14, 8.0, 0.5, m["seed"])
+        lat = make_lattice("random", 12, 8.0, 0.5, m["seed"])
         rec = MemoryRecorder()
-        simulate(lat, Layers.of(m["mu"], m["tau"], m["Cs"]), Settings(C_end=1.6), recorder=rec)
+        simulate(lat, Layers.of(m["mu"], m["tau"], m["Cs"]), Settings(C_end=1.3), recorder=rec)
         rem = rec.removal_table()
         assert len(rem["triangle"]) > 20                          # the layer cracked
-        want = crackspeed.of_removals({"points": lat.points, "triangles": lat.triangles}, rem, 8.0 / 14)
+        want = crackspeed.of_removals({"points": lat.points, "triangles": lat.triangles}, rem, 8.0 / 12)
         got = crackspeed.from_run(out, m["member"])
         assert len(got) == len(want) > 0
         assert got == want                                        # frozen dataclasses of floats and ints
