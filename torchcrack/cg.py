@@ -35,6 +35,14 @@ def colnorm(a: torch.Tensor) -> torch.Tensor:
     return coldot(a, a).sqrt()
 
 
+def _finite_rhs(who: str, bnorm: torch.Tensor) -> None:
+    """Raise on a right-hand side column with a non-finite entry, from its norm (k,): a NaN or
+    inf entry makes the norm non-finite (so does an entry beyond ~1e154, whose square
+    overflows), at the cost of a (k,) test instead of a pass over the whole block."""
+    if not bool(torch.isfinite(bnorm).all()):
+        raise FloatingPointError(f"{who}: the right-hand side has a non-finite (or overflowing) entry")
+
+
 # name -> the norm a column's residual is measured against, from (norm(b), r0 = b - A x0)
 RULES: dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {
     "rhs": lambda bnorm, r0: bnorm,
@@ -61,17 +69,16 @@ class CGResult:
     relres: torch.Tensor
 
 
-def _start(who: str, b: torch.Tensor, x0: torch.Tensor | None, active: torch.Tensor | None, rule):
-    """What :func:`solve` and :func:`direct` begin with: the rule looked up, b checked, the
-    result tensors (x a copy of x0), the active column ids and whether they are all of them
-    (then no column is gathered or scattered)."""
+def _start(who: str, b: torch.Tensor, x0: torch.Tensor | None, active: torch.Tensor | None, rule,
+           copy: bool = True):
+    """What :func:`solve` and :func:`direct` begin with: the rule looked up, the
+    result tensors (x a copy of x0, or with ``copy=False`` x0 itself, never to be written),
+    the active column ids and whether they are all of them (then no column is gathered or scattered)."""
     B = b.shape[1]
     if not callable(rule):
         RULE.check(rule)
         rule = RULES[rule]
-    if not torch.isfinite(b).all():
-        raise FloatingPointError(f"{who}: the right-hand side has a non-finite entry")
-    x = torch.zeros_like(b) if x0 is None else x0.clone()
+    x = torch.zeros_like(b) if x0 is None else x0.clone() if copy else x0
     iters = torch.zeros(B, dtype=torch.int64, device=b.device)
     relres = torch.zeros(B, dtype=b.dtype, device=b.device)
     converged = torch.ones(B, dtype=torch.bool, device=b.device)
@@ -102,6 +109,10 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
         check: unused (CG tests every column's initial guess; the argument of :func:`direct`).
 
     Shape: all of x, iterations, converged, relres follow b's column count B.
+
+    Raises FloatingPointError when an active column of b has a non-finite entry, detected from
+    its norm, so an entry whose square overflows (beyond ~1e154 in float64, ~1e19 in float32)
+    counts as one; inactive columns are not looked at.
     """
     n, B = b.shape
     rule, x, iters, relres, converged, cols, every = _start("cg.solve", b, x0, active, rule)
@@ -111,6 +122,7 @@ def solve(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torch
     bb = b if every else b[:, cols]
     xx = x if every else x[:, cols]
     bnorm = colnorm(bb)
+    _finite_rhs("cg.solve", bnorm)
     zero = bnorm == 0
     if zero.any():
         x[:, cols[zero]] = 0.0
@@ -189,13 +201,19 @@ def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torc
     column alone, as in :func:`solve`. ``check`` (B,) bool, optional: only those columns test
     their guess (one product with A for them); the others are solved at once.
 
-    Shape: x (n, B), iterations / converged / relres (B,).
+    Shape: x (n, B), iterations / converged / relres (B,). With every column solved, x is the
+    tensor ``precond`` returned (the factors' own, column-major for B > 1) unless that shares b's
+    storage; x0 and b are never written. Raises FloatingPointError as :func:`solve` does, and
+    when the factor's solution has a non-finite (or overflowing) entry.
     """
-    rule, x, iters, relres, converged, cols, every = _start("cg.direct", b, x0, active, rule)
+    # x0 itself until a column of it is written: a batch whose every column is solved
+    # returns the solutions as they come, without a copy of x0 to overwrite
+    rule, x, iters, relres, converged, cols, every = _start("cg.direct", b, x0, active, rule, copy=False)
     if cols.numel() == 0:
-        return CGResult(x, iters, converged, relres)
+        return CGResult(x.clone() if x0 is not None else x, iters, converged, relres)
     bb = b if every else b[:, cols]
     bnorm = colnorm(bb)
+    _finite_rhs("cg.direct", bnorm)
     zero = bnorm == 0
     kept = zero.clone()
     test = ~zero if check is None else ~zero & check[cols]
@@ -210,15 +228,23 @@ def direct(matvec: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], b: torc
         ok = rnorm <= tol * ref
         relres[t] = rnorm / torch.where(ref > 0, ref, 1.0)
         kept[test] = ok
+    todo = ~kept
+    solved_all = every and bool(todo.all())
+    if not solved_all and x0 is not None:
+        x = x.clone()
     if bool(zero.any()):
         x[:, cols[zero]] = 0.0
-    todo = ~kept
     if bool(todo.any()):
         c = cols[todo]
         z = precond(bb[:, todo] if not bool(todo.all()) else bb, c).to(b.dtype)
-        if not torch.isfinite(z).all():
+        # per-column sums: a NaN or inf entry makes its column's sum non-finite (as would an
+        # overflowing one), one pass over z without a boolean block
+        if not bool(torch.isfinite(z.sum(0)).all()):
             raise FloatingPointError("cg.direct: the factor solve produced a non-finite value")
-        x[:, c] = z
+        if solved_all:      # the factor's own tensor (any layout), unless it is b's storage
+            x = z.clone() if z.untyped_storage().data_ptr() == b.untyped_storage().data_ptr() else z
+        else:
+            x[:, c] = z
         iters[c] = 1
         relres[c] = float("nan")
     return CGResult(x, iters, converged, relres)

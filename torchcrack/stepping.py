@@ -371,7 +371,8 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         at_floor = (st.dt <= dt_min) | (dt_try <= dt_min)
         reject = ok & (n_cand > 1) & ~st.cascade & ~at_floor
         accept = ok & ~reject
-        victim = breaking.strongest(e1, cand)
+        # a pass without a candidate anywhere (the calm passes) removes nothing
+        victim = breaking.strongest(e1, cand) if bool(n_cand.any()) else torch.full((B,), -1, dtype=torch.int64)
         remove = accept & (victim >= 0)
         any_remove = bool(remove.any())
         alive_new, broke_step = st.alive, st.broke_step
@@ -599,7 +600,11 @@ class _Relaxation:
         """check (B,) bool: the layers that test x0 before a direct solve (CG tests every one)."""
         op, s = self.op, self.settings
         rhs = op.rhs(C, _columns(W), self.load)
-        return self.choice.linear(self.stiff.bind(st.alive), rhs, _columns(x0), precond=self.precond.apply(st.alive),
+        alive = st.alive
+        # bound on first use: a direct solve that tests no guess makes no product with K, and
+        # binding a mask after a removal gathers every broken triangle's rows
+        matvec = lambda X, cols: self.stiff.bind(alive)(X, cols)
+        return self.choice.linear(matvec, rhs, _columns(x0), precond=self.precond.apply(st.alive),
                                   tol=s.cg_tol, max_iter=s.cg_max_iter, active=active, rule=self.choice.cg_rule,
                                   check=check)
 
