@@ -170,12 +170,18 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
         lock.release()
 
 
+def recorded_solve(manifest: dict) -> str:
+    """The solve method a run directory was made with: its manifest's, CG for a run made before
+    ``run.solve`` existed (its manifest has no "solve")."""
+    return manifest.get("solve", "cg")
+
+
 def solve_method(cfg: config_mod.Config, manifest: dict) -> str:
     """The solve method ``cfg`` asks of the run whose manifest is ``manifest``: its
     ``Settings.linear``, except that ``"auto"`` meant CG for a run made before ``run.solve``
     existed (no "solve" in its manifest, nor in its config.toml)."""
     if "solve" not in manifest and cfg.run.solve == "auto":
-        return "cg"
+        return recorded_solve(manifest)
     return cfg.run.settings().linear
 
 
@@ -184,7 +190,7 @@ def config_diff(stored: config_mod.Config, cfg: config_mod.Config, manifest: dic
     less the HOW_KEYS; ``run.solve`` as the method each means (the manifest records the run's,
     like its solver backend), so that "auto" and the method it resolves to are one."""
     out = [k for k in _settings_diff(stored, cfg) if k != "run.solve"]
-    if solve_method(cfg, manifest) != manifest.get("solve", "cg"):
+    if solve_method(cfg, manifest) != recorded_solve(manifest):
         out.append("run.solve")
     return out
 
@@ -210,7 +216,7 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
         if changed:
             key = changed[0]
             t, k = key.split(".")
-            has = data.get("solve", "cg") if key == "run.solve" else getattr(getattr(stored, t), k)
+            has = recorded_solve(data) if key == "run.solve" else getattr(getattr(stored, t), k)
             raise config_mod.ConfigError(
                 f"config changed since the run started: [{t}] {k} = {getattr(getattr(cfg, t), k)!r}, "
                 f"the run directory has {has!r}" +
@@ -253,7 +259,7 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
         # one fails loudly (not installed) instead of computing other numbers
         cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solver=manifest.data["solver"]))
     # the solve method the run started with, as its solver (a run older than run.solve used CG)
-    cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solve=manifest.data.get("solve", "cg")))
+    cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solve=recorded_solve(manifest.data)))
     # a run directory made before the layout was recorded keeps its contiguous chunks
     chunks = chunk_mod.plan(members, cfg.run.batch_size, max(1, cfg.run.workers),
                             manifest.data.get("plan", "contiguous"))
