@@ -23,6 +23,9 @@ def candidates(e1: torch.Tensor, alive: torch.Tensor) -> torch.Tensor:
 
 def strongest(e1: torch.Tensor, cand: torch.Tensor) -> torch.Tensor:
     """(B,) index of the candidate with the largest e1, first index on ties (-1: none)."""
+    some = cand.any(-1)
+    if not bool(some.any()):       # no candidate anywhere (the calm passes): no masking, no argmax
+        return torch.full(some.shape, -1, dtype=torch.int64, device=e1.device)
     masked = torch.where(cand, e1, torch.full_like(e1, -torch.inf))
     idx = torch.argmax(masked, dim=-1)
-    return torch.where(cand.any(-1), idx, torch.full_like(idx, -1))
+    return torch.where(some, idx, torch.full_like(idx, -1))

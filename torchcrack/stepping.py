@@ -371,8 +371,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         at_floor = (st.dt <= dt_min) | (dt_try <= dt_min)
         reject = ok & (n_cand > 1) & ~st.cascade & ~at_floor
         accept = ok & ~reject
-        # a pass without a candidate anywhere (the calm passes) removes nothing
-        victim = breaking.strongest(e1, cand) if bool(n_cand.any()) else torch.full((B,), -1, dtype=torch.int64)
+        victim = breaking.strongest(e1, cand)
         remove = accept & (victim >= 0)
         any_remove = bool(remove.any())
         alive_new, broke_step = st.alive, st.broke_step
