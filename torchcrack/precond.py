@@ -31,7 +31,7 @@ import scipy.sparse as sp
 import torch
 
 from . import rules, solvers
-from .operator import KAPPA, StrainOperator
+from .operator import StrainOperator, mode_weights
 from .stiffness import assemble
 
 
@@ -98,7 +98,6 @@ class _Factors:
         self._next = len(self.factors)
         self.refreshes = 0
         self.folded = torch.zeros(len(mu), dtype=torch.int64)   # removals in each layer's last refactor
-        self._mu = [float(m) for m in mu.double().tolist()]
         self._coef = op.tri_coef.double().numpy()
         self._dofs = op.tri_dofs.numpy()
         self._area = op.tri_area.double().numpy()
@@ -132,10 +131,7 @@ class _Factors:
 
     def _weights(self, m: int, b: int) -> np.ndarray:
         """(3,) T_m [kappa, mu_b, mu_b]."""
-        # mode_weights' products, on Python floats (the same IEEE products, without its
-        # broadcasting and stacking: a break costs a few of these calls)
-        T, mu = float(self._area[m]), self._mu[b]
-        return np.array([KAPPA * T, mu * T, mu * T])
+        return mode_weights(self._area[m], float(self.mu[b]))
 
     def _solve(self, b: int, f: int, r: np.ndarray) -> np.ndarray:
         return self.factors[f].solve(r)
