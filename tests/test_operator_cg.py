@@ -383,27 +383,28 @@ def test_bound_matvec_is_right_for_every_column_subset_in_any_order(small_lattic
 
 
 def test_downdate_matrix_is_the_canonical_csc_of_the_triangle(small_lattice):
-    """The rank-3 downdate C = G_m^T D^1/2 built from its CSC arrays equals, array for array, the
-    canonical matrix scipy's triplet constructor gives (sorted rows, no duplicates), and
-    C C^T is the triangle's share of K."""
+    """The rank-3 downdate C that Downdated.broke hands to the factor equals, array for array,
+    the canonical matrix scipy's triplet constructor gives for G_m^T D^1/2 (sorted rows, no
+    duplicates), and C C^T is the triangle's share of K."""
     import scipy.sparse as sp
-    op = operator.build(small_lattice)
-    P = precond.Downdated(op, torch.tensor([1.3], dtype=f64)) if solvers.installed("cholmod") else None
-    if P is None:
+    if not solvers.installed("cholmod"):
         pytest.skip("CHOLMOD (scikit-sparse) not installed")
-    full = stiffness.assemble(op, 1.3)
-    for m in range(op.n_triangles):
-        w = P._weights(m, 0)
-        v = (P._coef[m] * np.sqrt(w)[:, None]).T
-        want = sp.csc_matrix((v.ravel(), (np.repeat(P._dofs[m], 3), np.tile(np.arange(3), 6))),
-                             shape=(op.n_unknowns, 3))
-        vals = P._coef_rows[m] * np.sqrt(w)[:, None]
-        got = sp.csc_matrix((vals.ravel(), np.tile(P._rows[m], 3), P._indptr), shape=(op.n_unknowns, 3))
-        assert got.has_sorted_indices and np.array_equal(got.indptr, want.indptr)
-        assert np.array_equal(got.indices, want.indices) and np.array_equal(got.data, want.data)
-    alive = np.ones(op.n_triangles, bool)
+    op = operator.build(small_lattice)
+    mu = 1.3
+    P = precond.Downdated(op, torch.tensor([mu], dtype=f64))
+    seen = []
+    P.factors[0] = type("Spy", (), {"copy": lambda self: self, "downdate": lambda self, C: seen.append(C)})()
+    G = op.coo.to_dense().numpy()
+    M = op.n_triangles
+    for m in range(M):
+        P.broke(torch.tensor([0]), torch.tensor([m]), torch.ones(1, M, dtype=torch.bool))
+        rows = G[[m, M + m, 2 * M + m]]                                    # (3, 2N) strain rows of m
+        w = op.tri_area[m].item() * np.array([1.0, mu, mu])
+        want = sp.csc_matrix(rows.T * np.sqrt(w))
+        got = seen[-1]
+        assert got.has_sorted_indices and np.array_equal(got.indptr, want.indptr), m
+        assert np.array_equal(got.indices, want.indices) and np.allclose(got.data, want.data, rtol=1e-15, atol=0), m
+    alive = np.ones(M, bool)
     alive[5] = False
-    share = (full - stiffness.assemble(op, 1.3, alive)).toarray()
-    vals = P._coef_rows[5] * np.sqrt(P._weights(5, 0))[:, None]
-    C = sp.csc_matrix((vals.ravel(), np.tile(P._rows[5], 3), P._indptr), shape=(op.n_unknowns, 3))
-    assert np.allclose((C @ C.T).toarray(), share, rtol=1e-12, atol=1e-13)
+    share = (stiffness.assemble(op, mu) - stiffness.assemble(op, mu, alive)).toarray()
+    assert np.allclose((seen[5] @ seen[5].T).toarray(), share, rtol=1e-12, atol=1e-13)
