@@ -255,11 +255,16 @@ def test_direct_solve_tests_the_guess_only_where_it_can_pass(lat, monkeypatch):
     assert sum(calls) == again.solves
 
 
-def test_an_old_run_directory_resumes_with_cg_under_set_and_its_own_config(tmp_path, capsys):
+def test_an_old_run_directory_resumes_with_cg_under_set_and_its_own_config(tmp_path, capsys, monkeypatch):
     """A run directory from before run.solve (no "solve" in its manifest or config.toml) resumes
     with --set of a key that only says how it runs, and with a config file that has no solve key
-    either (both mean CG there); asking for another method is a one-line error naming the key."""
+    either (both mean CG there), and its trials are then solved by CG, not by today's default
+    direct solve; asking for another method is a one-line error naming the key."""
+    from torchcrack import stepping
     from torchcrack.cli import main
+    used = []
+    for name, f in list(stepping.LINEAR.items()):
+        monkeypatch.setitem(stepping.LINEAR, name, lambda *a, _f=f, _n=name, **k: (used.append(_n), _f(*a, **k))[1])
     text = '[lattice]\nn = 8\nL = 6.0\n[run]\nC_end = 0.05\nimages = false\n'
     (tmp_path / "c.toml").write_text(text)
     out = rundir.run(config.from_dict({"lattice": {"n": 8, "L": 6.0}, "run": {"C_end": 0.05, "images": False}}),
@@ -273,10 +278,14 @@ def test_an_old_run_directory_resumes_with_cg_under_set_and_its_own_config(tmp_p
     def as_old():
         (out / "manifest.json").write_text(json.dumps(man))
     as_old()
+    used.clear()
     assert main(["run", "--resume", str(out), "--set", "run.threads=1", "--quiet"]) == 0
     assert "solve" not in json.loads((out / "manifest.json").read_text())
+    assert used and set(used) == {"cg"}
     as_old()
+    used.clear()
     assert main(["run", str(tmp_path / "c.toml"), "--resume", str(out), "--quiet"]) == 0
+    assert used and set(used) == {"cg"}
     as_old()
     capsys.readouterr()
     assert main(["run", "--resume", str(out), "--set", 'run.solve="direct"', "--quiet"]) == 2
