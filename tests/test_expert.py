@@ -115,3 +115,15 @@ def test_bench_expert_quick_end_to_end(tmp_path):
     assert abs(int(tc_["broken"]) - int(ex["broken"])) <= 0.05 * int(ex["broken"]) and int(ex["broken"]) > 100
     assert summary["best_cpu_ratio"] == pytest.approx(float(tc_["cpu_s"]) / float(ex["cpu_s"]), rel=1e-4)
     assert "Target: CPU ratio at most 0.6" in (tmp_path / "expert.md").read_text()
+
+
+def test_split_counts_what_it_times():
+    """versus.split: the torchcrack run's factor solves and products with K are counted (a trial
+    that kept its guess makes no solve, so solves < trials; a kept guess needs a product) and so are
+    the downdates; the expert solves once per trial and makes no product with K."""
+    from torchcrack.bench import versus
+    d = versus.split("torchcrack", 12, 1.3)
+    assert 0 < d["factor_solves"] < d["trials"] and d["K_products"] > 0
+    assert d["downdates"] > 0
+    e = versus.split("expert", 12, 1.3)
+    assert e["factor_solves"] == e["trials"] and e["K_products"] == 0 and e["downdates"] > 0

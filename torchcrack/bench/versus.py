@@ -118,7 +118,8 @@ def split(code: str, n: int = 100, C_end: float = 1.5) -> dict:
             patch(chm, "cholesky", lambda K, mode: Timed(make(K, mode=mode)))
             trials = expert.simulate(lat, SCENE["mu"], SCENE["tau"], SCENE["Cs"], C_end).solves
         total = time.process_time() - c
-    return dict(code=code, n=n, C_end=C_end, trials=trials, factor_solves=calls["solve"], total_s=total,
+    return dict(code=code, n=n, C_end=C_end, trials=trials, factor_solves=calls["solve"],
+                K_products=calls["K_product"], downdates=calls["downdate"], total_s=total,
                 rest_s=total - sum(acc.values()), **{f"{k}_s": v for k, v in acc.items()})
 
 
