@@ -255,7 +255,8 @@ def test_jacobi_diagonal_is_kept_only_while_the_mask_is_unchanged(small_lattice)
     assert torch.allclose(pre.apply(other), dense_inverse_diagonal(other), rtol=1e-12)
 
 
-@pytest.mark.parametrize("solver", [s for s in ("cholmod", "cholespy", "superlu") if solvers.installed(s)])
+@pytest.mark.parametrize("solver", [pytest.param(s, marks=pytest.mark.skipif(not solvers.installed(s), reason=f"{s} not installed"))
+                                    for s in ("cholmod", "cholespy", "superlu")])
 def test_direct_solve_equals_scipy_and_keeps_only_a_guess_that_meets_the_rule(small_lattice, solver):
     """cg.direct with the factor preconditioner: x = K^-1 b to rounding (against scipy's spsolve,
     the true residual against the assembled K) for a broken batch; a column whose guess meets

@@ -193,11 +193,11 @@ def test_solve_method_is_checked_recorded_and_kept_by_old_runs(tmp_path, lat):
 
 
 @pytest.mark.parametrize("solver", BACKENDS)
-def test_factor_stays_exact_through_hundreds_of_breaks(op, solver):
+def test_factor_stays_exact_through_over_a_hundred_breaks(op, solver):
     """The direct solve has no residual check, so the factor must not drift: after breaking 40 %
     of the triangles one by one (each a downdate, or Woodbury terms with a refactor every 32),
     K^-1 r from the factor still has a relative residual at rounding level against the
-    assembled K."""
+    assembled K (measured 2-4e-15 on every backend; the bound leaves 25x for other machines)."""
     mu = torch.tensor([1.0], dtype=torch.float64)
     P = precond.FactorPreconditioner(op, mu, solver=solver)
     alive = torch.ones(1, op.n_triangles, dtype=torch.bool)
@@ -207,7 +207,7 @@ def test_factor_stays_exact_through_hundreds_of_breaks(op, solver):
     K = assemble(op, 1.0, alive[0].numpy())
     r = np.random.default_rng(6).standard_normal(op.n_unknowns)
     z = P(torch.from_numpy(r)[:, None], torch.tensor([0]))[:, 0].numpy()
-    assert np.linalg.norm(r - K @ z) <= 1e-11 * np.linalg.norm(r)
+    assert np.linalg.norm(r - K @ z) <= 1e-13 * np.linalg.norm(r)
 
 
 def test_direct_solve_tests_the_guess_only_where_it_can_pass(lat, monkeypatch):
