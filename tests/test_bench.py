@@ -175,11 +175,25 @@ def test_dataset_cost_section_of_bench_speed(spd):
     assert 0.03 < frac < 0.3                                   # a crack network, not an empty or a full mask
 
 
-def test_identity_harness_sees_a_changed_bit_and_nothing_else():
+def test_identity_harness_sees_a_changed_bit_and_nothing_else(tmp_path, capsys):
     """bench/identity.py's comparison: a run's outputs compared with a copy are identical, NaN equals NaN,
-    and a one-ulp change of one value, a dtype change and a missing array are each reported by key."""
+    and a one-ulp change of one value, a dtype change and a missing array are each reported by key;
+    through its command line, a saved reference checks IDENTICAL, and the same file with one value
+    one ulp off checks DIFFER, naming it, with exit status 1 (the npz round trip keeps every dtype)."""
     from torchcrack.bench import identity
     ref = identity.outputs("jacobi")
+    path = tmp_path / "ref.npz"
+    assert identity.main(["identity.py", "save", str(path), "jacobi"]) == 0
+    assert identity.main(["identity.py", "check", str(path), "jacobi"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1].startswith("IDENTICAL")
+    with np.load(path) as f:
+        saved = {k: f[k] for k in f.files}
+    assert identity.differences({f"jacobi/{k}": v for k, v in ref.items()}, saved) == []
+    u = saved["jacobi/state.u"].copy()
+    u.flat[7] = np.nextafter(u.flat[7], np.inf)
+    np.savez(path, **dict(saved, **{"jacobi/state.u": u}))
+    assert identity.main(["identity.py", "check", str(path), "jacobi"]) == 1
+    assert capsys.readouterr().out.startswith("DIFFER: jacobi/state.u (")
     assert identity.differences(ref, {k: np.array(v, copy=True) for k, v in ref.items()}) == []
     assert identity.differences({"x": np.array([np.nan, 1.0])}, {"x": np.array([np.nan, 1.0])}) == []
     new = dict(ref)
