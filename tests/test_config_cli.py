@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import torchcrack as tc
-from torchcrack import config, dataset, design, statistics
+from torchcrack import config, dataset, design, rundir, statistics
 from torchcrack.cli import main
 
 TINY = """
@@ -114,7 +114,10 @@ def test_run_directory_and_reproducibility(tmp_path):
     assert snap["slipping"].shape == (2, N) and snap["u"].shape == (2, N, 2) and snap["w"].shape == (2, N, 2)
     assert sorted(x.name for x in (a / "images").iterdir()) == [
         "m000_C000.500.png", "m000_C001.300.png", "m001_C000.500.png", "m001_C001.300.png"]
-    assert config.load(a / "config.toml") == config.load(p)
+    # the config as given, with the automatic worker count resolved (one process for this small run)
+    asked = config.load(p)
+    assert asked.run.workers == 0 and config.load(a / "config.toml").run.workers == 1
+    assert config.load(a / "config.toml") == rundir.with_workers(asked)
     b = dirs[1]
     for name in ("series.csv", "members.csv"):
         assert (a / name).read_text() == (b / name).read_text()

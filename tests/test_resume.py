@@ -266,3 +266,48 @@ def test_a_full_sweep_in_chunks_equals_one_batch(sweep, tmp_path, monkeypatch):
     for name in ("config.toml", "dataset/config.toml"):     # the configs differ in batch_size, workers
         a.pop(name), b.pop(name)
     assert a == b
+
+
+def test_auto_workers_rule():
+    """workers = 0: one process per core (at most one per layer) from AUTO_MIN_WORK layer-site-C on, else 1."""
+    from torchcrack.executor import AUTO_MIN_WORK, auto_workers
+    assert auto_workers(16, 1880, 3.0, cores=2) == 2          # configs/dataset_small.toml
+    assert auto_workers(16, 11600, 10.0, cores=8) == 8        # configs/sweep16.toml on 8 cores
+    assert auto_workers(3, 11600, 10.0, cores=8) == 3         # no more processes than layers
+    assert auto_workers(1, 11600, 10.0, cores=8) == 1
+    assert auto_workers(8, 120, 1.3, cores=2) == 1            # a test sweep: the pool would cost more
+    assert auto_workers(10, AUTO_MIN_WORK // 10, 1.0, cores=4) == 4
+    assert auto_workers(10, AUTO_MIN_WORK // 10 - 1, 1.0, cores=4) == 1
+
+
+def test_auto_workers_are_resolved_once_and_a_resume_keeps_them(sweep, tmp_path, monkeypatch):
+    """A run with workers = 0 records the count it resolved to (the chunks depend on it); a resume
+    with workers = 0 where auto would now give another count (another machine) cuts the members as
+    the run did and finishes with the uninterrupted run's files. (The executor is kept in this
+    process, so that only the chunking follows the count.)"""
+    from torchcrack import executor
+    root, whole = sweep
+    assert config.load(whole / "config.toml").run.workers == 1          # a small sweep: one process
+    monkeypatch.setattr(executor, "make", lambda kind, workers=1, scheduler="": executor.InProcess())
+    monkeypatch.setattr(executor, "auto_workers", lambda *a, **k: 4)     # 4 chunks of 2 (batch_size = 3)
+    base = config.load(root / "c.toml")
+    assert base.run.workers == 0
+    calls = [0]
+
+    def interrupt(p):
+        calls[0] += 1
+        if calls[0] == 3:
+            raise KeyboardInterrupt
+    out = tmp_path / "auto"
+    with pytest.raises(KeyboardInterrupt):
+        rundir.run(base, out, progress=interrupt)
+    assert config.load(out / "config.toml").run.workers == 4
+    assert runstatus.read(out).state == "interrupted"
+    monkeypatch.setattr(executor, "auto_workers", lambda *a, **k: 3)     # 3 chunks of 3, 3, 2
+    rundir.resume(out, base)
+    assert runstatus.read(out).state == "complete"
+    assert config.load(out / "config.toml").run.workers == 4
+    a, b = _files(whole), _files(out)
+    for name in ("config.toml", "dataset/config.toml"):     # they differ in workers
+        a.pop(name), b.pop(name)
+    assert a == b

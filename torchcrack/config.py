@@ -56,7 +56,7 @@ class RunConfig(Settings):
     name: str = "run"
     images: bool = True
     threads: int = 1
-    workers: int = 1
+    workers: int = 0                  # auto: torchcrack.executor.auto_workers
     batch_size: int = 16
     checkpoint_seconds: float = 60.0
     executor: str = "local"

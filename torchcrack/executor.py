@@ -10,7 +10,8 @@ the next one with their rows and snapshots, so the driver alone writes the run d
 same checkpoint.
 
 - ``"local"``: in this process, one task at a time (``workers = 1``), or a pool of
-  ``workers`` spawned processes; a pool broken by a killed process is rebuilt and its
+  ``workers`` spawned processes (``workers = 0``, the default, is resolved by the run
+  directory with :func:`auto_workers`); a pool broken by a killed process is rebuilt and its
   unfinished tasks submitted again.
 - ``"dask"``: ``dask.distributed`` (``pip install "torchcrack[dask]"``) on the scheduler at
   ``[run] scheduler`` (``tcp://host:8786``), or on a ``LocalCluster`` of ``workers``
@@ -305,6 +306,33 @@ class Dask(Executor):
         finally:
             if self.cluster is not None:
                 self.cluster.close()
+
+
+# below this much work (layers x sites x C_end) a run stays in one process: starting a pool
+# costs about 3 s here (a spawned process imports torch, then builds its lattice), and on
+# 2 cores a second process gave 0.74-0.90x the wall time of one at 90,240 (16 layers
+# of n = 40 to C = 3: docs/performance.md, "Workers and threads"), about 40 s in one process
+AUTO_MIN_WORK = 50_000
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the platform tells it)."""
+    import os
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:             # macOS, Windows
+        return max(1, os.cpu_count() or 1)
+
+
+def auto_workers(layers: int, sites: int, C_end: float, cores: int | None = None) -> int:
+    """``[run] workers = 0``: processes for a run of ``layers`` layers of ``sites`` sites to ``C_end``.
+
+    One per usable core (at most one per layer) when layers x sites x C_end reaches
+    :data:`AUTO_MIN_WORK`, else 1 (this process: a small run would wait on the start-up)."""
+    cores = usable_cores() if cores is None else cores
+    if layers * sites * C_end < AUTO_MIN_WORK:
+        return 1
+    return max(1, min(cores, layers))
 
 
 def make(kind: str, workers: int = 1, scheduler: str = "") -> Executor:

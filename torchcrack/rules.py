@@ -122,7 +122,7 @@ DTYPE = one_of("dtype", DTYPES)
 # ---- [run] output keys (RunConfig only)
 NAME = Rule("name", lambda v, _: isinstance(v, str) and bool(v) and all(c.isalnum() or c in "-_." for c in v),
             "a non-empty name of letters, digits, '-', '_' or '.'")
-WORKERS = integer("workers", 1)
+WORKERS = integer("workers", 0, " (0: auto, one process per usable core for a run large enough to pay for them)")
 THREADS = integer("threads", 0, " (0: torch's default)")
 
 # ---- [sweep] random design (design.random_design, design.Range); a range is named by its

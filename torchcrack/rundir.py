@@ -143,6 +143,7 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
     running chunks' checkpoints, mark the manifest ``interrupted`` and raise
     KeyboardInterrupt / :class:`Terminated`; :func:`resume` continues such a run.
     """
+    cfg = with_workers(cfg)
     out = Path(out) if out is not None else default_out(cfg)
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"run directory {str(out)!r} is an existing file; choose another --out")
@@ -170,6 +171,19 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
         lock.release()
 
 
+def with_workers(cfg: config_mod.Config) -> config_mod.Config:
+    """``cfg`` with ``[run] workers = 0`` (auto) resolved by :func:`torchcrack.executor.auto_workers`
+    from its layers, the sites of its first seed's lattice and C_end; any other value as it is.
+    A run directory keeps the resolved count in its config.toml: the chunks depend on it, so a
+    resume (on any machine) cuts the members as the run did."""
+    if cfg.run.workers:
+        return cfg
+    members = cfg.members()
+    sites = chunk_mod.lattice_of(cfg.lattice, members[0]["seed"]).n_sites
+    workers = executor_mod.auto_workers(len(members), sites, cfg.run.C_end)
+    return dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, workers=workers))
+
+
 def recorded_solve(manifest: dict) -> str:
     """The solve method a run directory was made with: its manifest's, CG for a run made before
     ``run.solve`` existed (its manifest has no "solve")."""
@@ -188,8 +202,10 @@ def solve_method(cfg: config_mod.Config, manifest: dict) -> str:
 def config_diff(stored: config_mod.Config, cfg: config_mod.Config, manifest: dict) -> list[str]:
     """``table.key`` of every value ``cfg`` changes against the run's own config.toml (``stored``),
     less the HOW_KEYS; ``run.solve`` as the method each means (the manifest records the run's,
-    like its solver backend), so that "auto" and the method it resolves to are one."""
-    out = [k for k in _settings_diff(stored, cfg) if k != "run.solve"]
+    like its solver backend), so that "auto" and the method it resolves to are one; ``run.workers
+    = 0`` (auto) asks for whatever count the run resolved to."""
+    auto = not cfg.run.workers
+    out = [k for k in _settings_diff(stored, cfg) if k != "run.solve" and not (auto and k == "run.workers")]
     if solve_method(cfg, manifest) != recorded_solve(manifest):
         out.append("run.solve")
     return out
@@ -221,7 +237,9 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
                 f"config changed since the run started: [{t}] {k} = {getattr(getattr(cfg, t), k)!r}, "
                 f"the run directory has {has!r}" +
                 (f" (and {len(changed) - 1} more)" if len(changed) > 1 else ""))
-        stored = cfg
+        # auto workers: the count the run resolved to (its chunks), not this machine's
+        stored = cfg if cfg.run.workers else dataclasses.replace(
+            cfg, run=dataclasses.replace(cfg.run, workers=stored.run.workers))
     try:
         solver = config_mod.run_notes(stored.run.settings(), [m["tau"] for m in stored.members()])["solver"]
     except ValueError as e:
