@@ -104,3 +104,16 @@ def test_missing_dask_is_a_clear_error(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_dask)
     with pytest.raises(ImportError, match=r"torchcrack\[dask\]"):
         executor.make("dask")
+
+
+def test_auto_workers_on_a_scheduler_count_its_workers(baseline, monkeypatch):
+    """workers = 0 with a scheduler's address: one chunk per thread of that cluster's workers
+    (not this machine's cores), at most one per layer."""
+    from torchcrack import executor
+    cfg, _ = baseline
+    monkeypatch.setattr(executor, "AUTO_MIN_WORK", 0)
+    monkeypatch.setattr(executor, "usable_cores", lambda: 1)
+    assert cfg.run.workers == 0 and rundir.with_workers(cfg).run.workers == 1
+    with distributed.LocalCluster(n_workers=3, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        assert rundir.with_workers(_on(cfg, cluster.scheduler_address)).run.workers == 3

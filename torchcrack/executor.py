@@ -324,6 +324,16 @@ def usable_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def cluster_cores(scheduler: str) -> int:
+    """The threads of the workers on the Dask scheduler at ``scheduler`` (a short-lived client)."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ImportError('[run] executor = "dask" needs dask.distributed: pip install "torchcrack[dask]"') from None
+    with Client(scheduler) as client:
+        return max(1, sum(client.nthreads().values()))
+
+
 def auto_workers(layers: int, sites: int, C_end: float, cores: int | None = None) -> int:
     """``[run] workers = 0``: processes for a run of ``layers`` layers of ``sites`` sites to ``C_end``.
 

@@ -173,14 +173,17 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
 
 def with_workers(cfg: config_mod.Config) -> config_mod.Config:
     """``cfg`` with ``[run] workers = 0`` (auto) resolved by :func:`torchcrack.executor.auto_workers`
-    from its layers, the sites of its first seed's lattice and C_end; any other value as it is.
-    A run directory keeps the resolved count in its config.toml: the chunks depend on it, so a
-    resume (on any machine) cuts the members as the run did."""
+    from its layers, the sites of its first seed's lattice and C_end, and the cores: this
+    machine's, or with ``executor = "dask"`` and a ``scheduler`` the threads of that cluster's
+    workers; any other value as it is. A run directory keeps the resolved count in its
+    config.toml: the chunks depend on it, so a resume (on any machine) cuts the members as the
+    run did."""
     if cfg.run.workers:
         return cfg
     members = cfg.members()
     sites = chunk_mod.lattice_of(cfg.lattice, members[0]["seed"]).n_sites
-    workers = executor_mod.auto_workers(len(members), sites, cfg.run.C_end)
+    cores = executor_mod.cluster_cores(cfg.run.scheduler) if cfg.run.executor == "dask" and cfg.run.scheduler else None
+    workers = executor_mod.auto_workers(len(members), sites, cfg.run.C_end, cores)
     return dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, workers=workers))
 
 
