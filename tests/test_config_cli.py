@@ -117,7 +117,7 @@ def test_run_directory_and_reproducibility(tmp_path):
     # the config as given, with the automatic worker count resolved (one process for this small run)
     asked = config.load(p)
     assert asked.run.workers == 0 and config.load(a / "config.toml").run.workers == 1
-    assert config.load(a / "config.toml") == rundir.with_workers(asked)
+    assert config.load(a / "config.toml") == rundir.resolved(asked)
     b = dirs[1]
     for name in ("series.csv", "members.csv"):
         assert (a / name).read_text() == (b / name).read_text()

@@ -113,7 +113,7 @@ def test_auto_workers_on_a_scheduler_count_its_workers(baseline, monkeypatch):
     cfg, _ = baseline
     monkeypatch.setattr(executor, "AUTO_MIN_WORK", 0)
     monkeypatch.setattr(executor, "usable_cores", lambda: 1)
-    assert cfg.run.workers == 0 and rundir.with_workers(cfg).run.workers == 1
+    assert cfg.run.workers == 0 and rundir.resolved(cfg).run.workers == 1
     with distributed.LocalCluster(n_workers=3, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster:
-        assert rundir.with_workers(_on(cfg, cluster.scheduler_address)).run.workers == 3
+        assert rundir.resolved(_on(cfg, cluster.scheduler_address)).run.workers == 3

@@ -1,6 +1,7 @@
 """Runs that survive a kill: checkpoints, resume byte for byte, status, faults (issue 9)."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -280,18 +281,24 @@ def test_auto_workers_rule():
     assert auto_workers(10, AUTO_MIN_WORK // 10 - 1, 1.0, cores=4) == 1
 
 
-def test_auto_workers_are_resolved_once_and_a_resume_keeps_them(sweep, tmp_path, monkeypatch):
-    """A run with workers = 0 records the count it resolved to (the chunks depend on it); a resume
-    with workers = 0 where auto would now give another count (another machine) cuts the members as
-    the run did and finishes with the uninterrupted run's files. (The executor is kept in this
-    process, so that only the chunking follows the count.)"""
-    from torchcrack import executor
+@pytest.mark.parametrize("key", ["workers", "batch_size"])
+def test_automatic_chunking_is_resolved_once_and_a_resume_keeps_it(sweep, tmp_path, monkeypatch, key):
+    """A run with workers = 0 (or batch_size = 0) records the value it resolved to (the chunks depend
+    on it); a resume asking for auto where auto would now give another value (another machine) cuts
+    the members as the run did and finishes with the uninterrupted run's files. (The executor is kept
+    in this process, so that only the chunking follows the count.)"""
+    from torchcrack import chunk, executor
     root, whole = sweep
     assert config.load(whole / "config.toml").run.workers == 1          # a small sweep: one process
     monkeypatch.setattr(executor, "make", lambda kind, workers=1, scheduler="": executor.InProcess())
-    monkeypatch.setattr(executor, "auto_workers", lambda *a, **k: 4)     # 4 chunks of 2 (batch_size = 3)
     base = config.load(root / "c.toml")
-    assert base.run.workers == 0
+    if key == "workers":     # 8 layers, batch_size = 3: 4 workers give 4 chunks of 2, 3 give 3, 3, 2
+        auto, first, then = (executor, "auto_workers"), 4, 3
+    else:                    # one worker: batch 2 gives 4 chunks, 3 gives 3
+        base = dataclasses.replace(base, run=dataclasses.replace(base.run, batch_size=0, workers=1))
+        auto, first, then = (chunk, "auto_batch"), 2, 3
+    assert getattr(base.run, key) == 0
+    monkeypatch.setattr(*auto, lambda *a, **k: first)
     calls = [0]
 
     def interrupt(p):
@@ -301,13 +308,25 @@ def test_auto_workers_are_resolved_once_and_a_resume_keeps_them(sweep, tmp_path,
     out = tmp_path / "auto"
     with pytest.raises(KeyboardInterrupt):
         rundir.run(base, out, progress=interrupt)
-    assert config.load(out / "config.toml").run.workers == 4
+    assert getattr(config.load(out / "config.toml").run, key) == first
     assert runstatus.read(out).state == "interrupted"
-    monkeypatch.setattr(executor, "auto_workers", lambda *a, **k: 3)     # 3 chunks of 3, 3, 2
+    monkeypatch.setattr(*auto, lambda *a, **k: then)
     rundir.resume(out, base)
     assert runstatus.read(out).state == "complete"
-    assert config.load(out / "config.toml").run.workers == 4
+    assert getattr(config.load(out / "config.toml").run, key) == first
     a, b = _files(whole), _files(out)
-    for name in ("config.toml", "dataset/config.toml"):     # they differ in workers
+    for name in ("config.toml", "dataset/config.toml"):     # they differ in workers or batch_size
         a.pop(name), b.pop(name)
     assert a == b
+
+
+def test_auto_batch_rule():
+    """batch_size = 0: a layer of more than ALONE_SITES sites alone, smaller ones about BATCH_SITES
+    sites per chunk, at most BATCH_MAX layers."""
+    from torchcrack.chunk import ALONE_SITES, BATCH_MAX, BATCH_SITES, auto_batch
+    assert auto_batch(11600) == 1 and auto_batch(7440) == 1            # n = 100, 80: alone
+    assert auto_batch(ALONE_SITES + 1) == 1
+    assert auto_batch(4200) == 4                                        # n = 60
+    assert auto_batch(1880) == 10                                       # n = 40
+    assert auto_batch(1) == BATCH_MAX and auto_batch(168) == BATCH_MAX  # a test lattice
+    assert auto_batch(BATCH_SITES // 4) == 4 and auto_batch(BATCH_SITES // 4 + 1) == 3

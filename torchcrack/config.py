@@ -57,7 +57,7 @@ class RunConfig(Settings):
     images: bool = True
     threads: int = 1
     workers: int = 0                  # auto: torchcrack.executor.auto_workers
-    batch_size: int = 16
+    batch_size: int = 0               # auto: torchcrack.chunk.auto_batch
     checkpoint_seconds: float = 60.0
     executor: str = "local"
     scheduler: str = ""
@@ -133,7 +133,7 @@ def _check_type(table: str, key: str, value, typ):
 
 
 # the output keys of [run] (RunConfig only; the numerical ones are Settings')
-BATCH_SIZE = rules.integer("batch_size", 1)
+BATCH_SIZE = rules.integer("batch_size", 0, " (0: auto, from the lattice's size)")
 CHECKPOINT_SECONDS = rules.positive("checkpoint_seconds")
 EXECUTOR = rules.one_of("executor", EXECUTORS)
 SCHEDULER = rules.Rule("scheduler", lambda v, r: isinstance(v, str) and (not v or r.executor == "dask"),

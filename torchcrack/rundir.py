@@ -143,7 +143,7 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
     running chunks' checkpoints, mark the manifest ``interrupted`` and raise
     KeyboardInterrupt / :class:`Terminated`; :func:`resume` continues such a run.
     """
-    cfg = with_workers(cfg)
+    cfg = resolved(cfg)
     out = Path(out) if out is not None else default_out(cfg)
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"run directory {str(out)!r} is an existing file; choose another --out")
@@ -171,20 +171,29 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
         lock.release()
 
 
-def with_workers(cfg: config_mod.Config) -> config_mod.Config:
-    """``cfg`` with ``[run] workers = 0`` (auto) resolved by :func:`torchcrack.executor.auto_workers`
-    from its layers, the sites of its first seed's lattice and C_end, and the cores: this
-    machine's, or with ``executor = "dask"`` and a ``scheduler`` the threads of that cluster's
-    workers; any other value as it is. A run directory keeps the resolved count in its
-    config.toml: the chunks depend on it, so a resume (on any machine) cuts the members as the
-    run did."""
-    if cfg.run.workers:
+AUTO_KEYS = ("run.workers", "run.batch_size")     # 0: chosen by resolved(); a run keeps what it chose
+
+
+def resolved(cfg: config_mod.Config) -> config_mod.Config:
+    """``cfg`` with its automatic choices made; any other value as it is.
+
+    - ``[run] workers = 0``: :func:`torchcrack.executor.auto_workers` of its layers, the sites of
+      its first seed's lattice, C_end and the cores (this machine's; with ``executor = "dask"``
+      and a ``scheduler``, the threads of that cluster's workers).
+    - ``[run] batch_size = 0``: :func:`torchcrack.chunk.auto_batch` of those sites.
+
+    A run directory keeps the resolved values in its config.toml: the chunks depend on them, so
+    a resume (on any machine) cuts the members as the run did."""
+    if cfg.run.workers and cfg.run.batch_size:
         return cfg
     members = cfg.members()
     sites = chunk_mod.lattice_of(cfg.lattice, members[0]["seed"]).n_sites
-    cores = executor_mod.cluster_cores(cfg.run.scheduler) if cfg.run.executor == "dask" and cfg.run.scheduler else None
-    workers = executor_mod.auto_workers(len(members), sites, cfg.run.C_end, cores)
-    return dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, workers=workers))
+    workers = cfg.run.workers
+    if not workers:
+        cores = executor_mod.cluster_cores(cfg.run.scheduler) if cfg.run.executor == "dask" and cfg.run.scheduler else None
+        workers = executor_mod.auto_workers(len(members), sites, cfg.run.C_end, cores)
+    batch = cfg.run.batch_size or chunk_mod.auto_batch(sites)
+    return dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, workers=workers, batch_size=batch))
 
 
 def recorded_solve(manifest: dict) -> str:
@@ -205,10 +214,10 @@ def solve_method(cfg: config_mod.Config, manifest: dict) -> str:
 def config_diff(stored: config_mod.Config, cfg: config_mod.Config, manifest: dict) -> list[str]:
     """``table.key`` of every value ``cfg`` changes against the run's own config.toml (``stored``),
     less the HOW_KEYS; ``run.solve`` as the method each means (the manifest records the run's,
-    like its solver backend), so that "auto" and the method it resolves to are one; ``run.workers
-    = 0`` (auto) asks for whatever count the run resolved to."""
-    auto = not cfg.run.workers
-    out = [k for k in _settings_diff(stored, cfg) if k != "run.solve" and not (auto and k == "run.workers")]
+    like its solver backend), so that "auto" and the method it resolves to are one; a key of
+    AUTO_KEYS at 0 (auto) asks for whatever value the run resolved to."""
+    auto = {k for k in AUTO_KEYS if not getattr(cfg.run, k.split(".")[1])}
+    out = [k for k in _settings_diff(stored, cfg) if k != "run.solve" and k not in auto]
     if solve_method(cfg, manifest) != recorded_solve(manifest):
         out.append("run.solve")
     return out
@@ -240,9 +249,10 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
                 f"config changed since the run started: [{t}] {k} = {getattr(getattr(cfg, t), k)!r}, "
                 f"the run directory has {has!r}" +
                 (f" (and {len(changed) - 1} more)" if len(changed) > 1 else ""))
-        # auto workers: the count the run resolved to (its chunks), not this machine's
-        stored = cfg if cfg.run.workers else dataclasses.replace(
-            cfg, run=dataclasses.replace(cfg.run, workers=stored.run.workers))
+        # automatic keys: what the run resolved to (its chunks), not what this machine would choose
+        kept = {k.split(".")[1]: getattr(stored.run, k.split(".")[1]) for k in AUTO_KEYS
+                if not getattr(cfg.run, k.split(".")[1])}
+        stored = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, **kept)) if kept else cfg
     try:
         solver = config_mod.run_notes(stored.run.settings(), [m["tau"] for m in stored.members()])["solver"]
     except ValueError as e:
@@ -282,7 +292,8 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
     # the solve method the run started with, as its solver (a run older than run.solve used CG)
     cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solve=recorded_solve(manifest.data)))
     # a run directory made before the layout was recorded keeps its contiguous chunks
-    chunks = chunk_mod.plan(members, cfg.run.batch_size, max(1, cfg.run.workers),
+    # 0 in a stored config only where the key predates auto: the old defaults, 16 and 1
+    chunks = chunk_mod.plan(members, cfg.run.batch_size or 16, max(1, cfg.run.workers),
                             manifest.data.get("plan", "contiguous"))
     n_layers, C_end = len(members), cfg.run.C_end
     t0 = time.perf_counter()
