@@ -330,3 +330,30 @@ def test_auto_batch_rule():
     assert auto_batch(1880) == 10                                       # n = 40
     assert auto_batch(1) == BATCH_MAX and auto_batch(168) == BATCH_MAX  # a test lattice
     assert auto_batch(BATCH_SITES // 4) == 4 and auto_batch(BATCH_SITES // 4 + 1) == 3
+
+
+def test_a_config_toml_older_than_the_automatic_keys_resumes_with_the_old_defaults(sweep, tmp_path):
+    """A run directory whose config.toml has no workers / batch_size (written before they were
+    automatic) was cut with the old defaults, 1 and 16: a resume plans the same chunks."""
+    root, whole = sweep
+    base = config.load(root / "c.toml")
+    base = dataclasses.replace(base, run=dataclasses.replace(base.run, batch_size=16, workers=1))
+    calls = [0]
+
+    def interrupt(p):
+        calls[0] += 1
+        if calls[0] == 3:
+            raise KeyboardInterrupt
+    out = tmp_path / "old"
+    with pytest.raises(KeyboardInterrupt):
+        rundir.run(base, out, progress=interrupt)
+    text = (out / "config.toml").read_text()
+    (out / "config.toml").write_text("\n".join(l for l in text.split("\n")
+                                               if not l.startswith(("workers =", "batch_size ="))))
+    assert config.load(out / "config.toml").run.batch_size == 0
+    rundir.resume(out)
+    assert runstatus.read(out).state == "complete"
+    a, b = _files(whole), _files(out)
+    for name in ("config.toml", "dataset/config.toml"):
+        a.pop(name), b.pop(name)
+    assert a == b

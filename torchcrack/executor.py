@@ -25,6 +25,7 @@ pass and comes back to be checkpointed.
 from __future__ import annotations
 
 import itertools
+import os
 import threading
 import time
 from typing import Any, Callable, Iterator
@@ -243,16 +244,23 @@ class _DaskStop:
         return dict(name=self.name, _last=0.0, _set=False)
 
 
+def _distributed():
+    """``dask.distributed``, or an ImportError that says how to install it."""
+    try:
+        import distributed
+    except ImportError:
+        raise ImportError('[run] executor = "dask" needs dask.distributed: pip install "torchcrack[dask]"') from None
+    return distributed
+
+
 class Dask(Executor):
     """Tasks on a ``dask.distributed`` cluster; see the module docstring."""
 
     _ids = itertools.count()
 
     def __init__(self, scheduler: str = "", workers: int = 1):
-        try:
-            from distributed import Client, LocalCluster
-        except ImportError:
-            raise ImportError('[run] executor = "dask" needs dask.distributed: pip install "torchcrack[dask]"') from None
+        distributed = _distributed()
+        Client, LocalCluster = distributed.Client, distributed.LocalCluster
         self.cluster = None
         if scheduler:
             self.client = Client(scheduler)
@@ -317,7 +325,6 @@ AUTO_MIN_WORK = 50_000
 
 def usable_cores() -> int:
     """The cores this process may run on (its CPU affinity where the platform tells it)."""
-    import os
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:             # macOS, Windows
@@ -326,11 +333,7 @@ def usable_cores() -> int:
 
 def cluster_cores(scheduler: str) -> int:
     """The threads of the workers on the Dask scheduler at ``scheduler`` (a short-lived client)."""
-    try:
-        from distributed import Client
-    except ImportError:
-        raise ImportError('[run] executor = "dask" needs dask.distributed: pip install "torchcrack[dask]"') from None
-    with Client(scheduler) as client:
+    with _distributed().Client(scheduler) as client:
         return max(1, sum(client.nthreads().values()))
 
 

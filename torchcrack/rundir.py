@@ -171,7 +171,9 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
         lock.release()
 
 
-AUTO_KEYS = ("run.workers", "run.batch_size")     # 0: chosen by resolved(); a run keeps what it chose
+# [run] keys where 0 means "chosen by resolved()"; a run directory keeps what it chose. A config.toml
+# older than the choice lacks the key (loaded as 0): such a run had the old fixed defaults
+AUTO_KEYS = {"workers": 1, "batch_size": 16}
 
 
 def resolved(cfg: config_mod.Config) -> config_mod.Config:
@@ -216,7 +218,7 @@ def config_diff(stored: config_mod.Config, cfg: config_mod.Config, manifest: dic
     less the HOW_KEYS; ``run.solve`` as the method each means (the manifest records the run's,
     like its solver backend), so that "auto" and the method it resolves to are one; a key of
     AUTO_KEYS at 0 (auto) asks for whatever value the run resolved to."""
-    auto = {k for k in AUTO_KEYS if not getattr(cfg.run, k.split(".")[1])}
+    auto = {f"run.{k}" for k in AUTO_KEYS if not getattr(cfg.run, k)}
     out = [k for k in _settings_diff(stored, cfg) if k != "run.solve" and k not in auto]
     if solve_method(cfg, manifest) != recorded_solve(manifest):
         out.append("run.solve")
@@ -237,6 +239,8 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
     try:
         data = json.loads((out / "manifest.json").read_text())
         stored = config_mod.load(out / "config.toml")
+        old = {k: v for k, v in AUTO_KEYS.items() if not getattr(stored.run, k)}
+        stored = dataclasses.replace(stored, run=dataclasses.replace(stored.run, **old)) if old else stored
     except (config_mod.ConfigError, FileNotFoundError, json.JSONDecodeError) as e:
         raise FileExistsError(f"{str(out)!r} is not a resumable run directory ({e})") from None
     if cfg is not None:
@@ -250,8 +254,7 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
                 f"the run directory has {has!r}" +
                 (f" (and {len(changed) - 1} more)" if len(changed) > 1 else ""))
         # automatic keys: what the run resolved to (its chunks), not what this machine would choose
-        kept = {k.split(".")[1]: getattr(stored.run, k.split(".")[1]) for k in AUTO_KEYS
-                if not getattr(cfg.run, k.split(".")[1])}
+        kept = {k: getattr(stored.run, k) for k in AUTO_KEYS if not getattr(cfg.run, k)}
         stored = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, **kept)) if kept else cfg
     try:
         solver = config_mod.run_notes(stored.run.settings(), [m["tau"] for m in stored.members()])["solver"]
@@ -292,8 +295,7 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
     # the solve method the run started with, as its solver (a run older than run.solve used CG)
     cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solve=recorded_solve(manifest.data)))
     # a run directory made before the layout was recorded keeps its contiguous chunks
-    # 0 in a stored config only where the key predates auto: the old defaults, 16 and 1
-    chunks = chunk_mod.plan(members, cfg.run.batch_size or 16, max(1, cfg.run.workers),
+    chunks = chunk_mod.plan(members, cfg.run.batch_size, cfg.run.workers,
                             manifest.data.get("plan", "contiguous"))
     n_layers, C_end = len(members), cfg.run.C_end
     t0 = time.perf_counter()
