@@ -7,8 +7,9 @@ absolute imports only, and only ``speed.warm_states`` / ``speed.window``, which 
     OMP_NUM_THREADS=1 CLOCK=cpu REPS=2 python torchcrack/bench/passes.py 10,40,100 1,16 100 12 [--profile]
 
 ns, batches, calm passes, cracking passes; CLOCK=cpu times the windows by process time instead
-of the wall clock (steadier on a shared machine); REPS: best of that many windows; --profile
-prints a cProfile of one window per case instead.
+of the wall clock (steadier on a shared machine); REPS: best of that many windows; THREADS: torch
+threads (default 1; with CLOCK=cpu more threads add up their CPU); --profile prints a cProfile of
+one window per case instead.
 """
 import sys, dataclasses, json, math, time, warnings
 import torch
@@ -19,7 +20,7 @@ import os, types
 
 
 def main(argv):
-    torch.set_num_threads(1)
+    torch.set_num_threads(int(os.environ.get("THREADS", "1")))
     warnings.simplefilter("ignore")
     if os.environ.get("CLOCK") == "cpu":        # the windows' clock: process time
         speed.time = types.SimpleNamespace(perf_counter=time.process_time)
