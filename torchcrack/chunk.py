@@ -40,10 +40,10 @@ LAYOUT = LAYOUTS[0]          # new runs' (rundir records it in the manifest)
 
 # ``[run] batch_size = 0``: the chunk size from the lattice. A batch pays through the products and
 # the per-pass work it shares, but each layer keeps its own downdated factor and (N, 2) fields,
-# which past a few MB per layer no longer stay in the cache. Whole runs to C = 1.5-2, batch against
-# the same layers one at a time, CPU per layer (docs/performance.md, "Batch size and the cache"):
-# n = 40 (1,880 sites) batch 8 0.44-0.46x; n = 60 (4,200) batch 4 0.76-0.83x; n = 80 (7,440) batch 2
-# 1.11-1.12x; n = 100 (11,600) batch 2 1.21-1.24x, batch 4 1.55-1.58x, batch 8 1.63x
+# which past a few MB per layer no longer stay in the cache. Whole runs to C = 1.5, batch against
+# the same layers one at a time, CPU per layer (bench.backends.batch_vs_alone; docs/performance.md,
+# "Batch size and the cache"): n = 40 (1,880 sites) batch 8 0.50-0.51x; n = 60 (4,200) batch 4
+# 0.86-0.88x; n = 80 (7,440) batch 2 1.08-1.11x; n = 100 (11,600) batch 2 and 4 1.36-1.47x
 BATCH_SITES = 20_000         # sites per chunk, for layers small enough to gain from a batch
 ALONE_SITES = 6_000          # a layer with more sites runs alone
 BATCH_MAX = 16
