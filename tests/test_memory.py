@@ -6,6 +6,7 @@ chunks grew the peak RSS by ~25 % over the first chunk's. Measured in a fresh pr
 /proc/self/status (VmHWM: peak resident set)."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -55,3 +56,44 @@ def test_peak_rss_of_200_layers_stays_within_10_percent_of_the_first_chunk(tmp_p
     got = json.loads(r.stdout.strip().splitlines()[-1])
     assert got["chunks"] == 25
     assert got["last"] <= 1.10 * got["first"], got
+
+
+RECORDER_SCRIPT = textwrap.dedent("""
+    import math, sys, torch, warnings
+    import torchcrack as tc
+
+    class Null:
+        def rows(self, table): pass
+        def snapshot(self, member, data): pass
+
+    def hwm():
+        return next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:"))
+
+    torch.set_num_threads(1)
+    warnings.simplefilter("ignore")
+    lat = tc.make_lattice("random", 40, 4 * math.sqrt(2), 0.5, 0)
+    before = hwm()
+    tc.simulate(lat, tc.Layers.of(1.0, 0.01, [0.4, 0.48, 0.56, 0.64]), tc.Settings(C_end=float(sys.argv[2])),
+                recorder=Null() if sys.argv[1] == "null" else None)
+    print(hwm() - before)
+""")
+
+
+C_END = "3.0"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/status")
+def test_in_memory_recorder_grows_the_peak_rss_as_little_as_keeping_nothing():
+    # 4 layers at n = 40 to C = 3 (about 3,000 passes, 12,000 rows): keeping each pass's small
+    # row arrays as handed over (before torchcrack.recorder.Columns) added 122 MB to the peak,
+    # against 35 MB for a recorder that keeps nothing (the loop's own working set); rows copied
+    # into growing columns add 38 MB
+    runs = {mode: subprocess.Popen([sys.executable, "-c", RECORDER_SCRIPT, mode, C_END], stdout=subprocess.PIPE,
+                                   stderr=subprocess.PIPE, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+            for mode in ("default", "null")}      # two processes side by side: each peak is its own
+    grow = {}
+    for mode, p in runs.items():
+        out, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+        grow[mode] = int(out.strip().splitlines()[-1]) / 1024
+    assert grow["default"] <= 1.25 * grow["null"] + 8, grow

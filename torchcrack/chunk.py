@@ -147,17 +147,20 @@ def advance(cfg, chunk: Chunk, ckpt: dict | None, seconds: float, stop=None,
         due = passes[0] > limit if limit else time.monotonic() >= end
         return bool(interrupt) or (passes[0] > 1 and (due or stopped()))
 
-    rec = MemoryRecorder(copy=True)        # its arrays are pickled to the driver
+    rec = MemoryRecorder()
     faults.point("segment")
     res = simulate(_operator(cfg, chunk.seed), layers, settings, state=state, recorder=rec,
                    progress=tell, stop=halt)
+    removed = rec.removal_table()
     before = ckpt["status"] if ckpt is not None else [None] * len(chunk.members)
     status = [b if b is not None and b.startswith("failed") else s for b, s in zip(before, res.status)]
     return dict(chunk=chunk.index, state=checkpoint.state_dict(res.state), status=status,
                 done=all(s != "incomplete" for s in status),
                 segment=(ckpt["segment"] + 1) if ckpt is not None else 1,
-                rows=rec.chunks, snapshots=[(int(local), d) for local, shots in rec.snaps.items() for d in shots],
-                removals=rec.removed, **(dict(interrupt=interrupt[0]) if interrupt else {}))
+                rows=[rec.arrivals()] if rec.n_rows else [],
+                snapshots=[(int(m), d) for m, d in rec.snapshot_list()],
+                removals=[(removed["member"], removed["triangle"], removed["C"])] if len(removed["C"]) else [],
+                **(dict(interrupt=interrupt[0]) if interrupt else {}))
 
 
 def progress_of(st, n_targets: int) -> tuple[float, int, int]:

@@ -21,13 +21,14 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from typing import Callable
 
 import numpy as np
 import torch
 
 from . import breaking, cg, energy, precond, relaxation, rules, slip, solvers
 from .lattice import Lattice
+from .recorder import SERIES_COLUMNS, MemoryRecorder, Recorder, record_removals  # noqa: F401 (re-exported)
 from .operator import KAPPA, StrainOperator, build
 from .state import Layers, State
 from .stiffness import Stiffness
@@ -36,7 +37,6 @@ from .warnings import TorchcrackWarning
 GUESS_EVERY = 16   # run.solve = "direct": a layer whose guess failed tests it again after this many steps
 EULER_EXACT_BELOW = 0.01  # euler layers with tau < this x dt_max relax with the exact factor (see auto_exact)
 FLOAT32_TOL_FLOOR = 1e-5   # ~100 float32 epsilons: the smallest relative residual float32 CG reliably reaches
-SERIES_COLUMNS = ("member", "step", "C", "dt", "energy", "n_broken", "n_slip", "cg_iters", "rejected")
 
 
 @dataclass(frozen=True)
@@ -164,70 +164,6 @@ def run_notes(settings: Settings, tau: list[float]) -> dict:
         "relax with the exact factor at the uncapped dt (quasi-static to within e^-(dt/tau))"]
     return dict(solver=solvers.resolve(settings.solver) if settings.preconditioner == "factor" else "jacobi",
                 solve=settings.linear, notes=notes)
-
-
-class Recorder(Protocol):
-    """Receives the outputs of :func:`simulate` as they are produced."""
-
-    def rows(self, table: dict[str, np.ndarray]) -> None:
-        """One row per layer that accepted a step; columns SERIES_COLUMNS."""
-
-    def snapshot(self, member: int, data: dict[str, np.ndarray]) -> None:
-        """Snapshot of one layer: C, broken (M,), e1 (M,), slipping (N,), u (N,2), w (N,2)."""
-
-    # optional: ``removals(member (R,), triangle (R,), C (R,))``, one entry per removed
-    # triangle in the order of removal; called only when the recorder defines it
-
-
-def _record_removals(rec, rows: torch.Tensor, victim: torch.Tensor, C: torch.Tensor) -> None:
-    """Pass the removals of one pass of the loop to ``rec.removals`` if the recorder has one."""
-    if rows.numel() and hasattr(rec, "removals"):
-        rec.removals(rows.numpy(), victim[rows].numpy(), C[rows].numpy())
-
-
-@dataclass
-class MemoryRecorder:
-    """Keeps series rows and snapshots in memory (the default of :func:`simulate`).
-
-    ``copy``: keep copies of the arrays handed over, which may be views of the stepper's
-    tensors (``tensor.numpy()``); wanted where they travel on after the call (a segment's
-    results pickled from a pool process to the driver: a view was seen there to carry freed
-    memory in a segment's last snapshot)."""
-
-    chunks: list = field(default_factory=list)
-    snaps: dict = field(default_factory=dict)
-    removed: list = field(default_factory=list)
-    copy: bool = False
-
-    def _keep(self, a):
-        return np.array(a, copy=True) if self.copy else a
-
-    def rows(self, table):
-        self.chunks.append({k: self._keep(v) for k, v in table.items()} if self.copy else table)
-
-    def snapshot(self, member, data):
-        self.snaps.setdefault(member, []).append({k: self._keep(v) for k, v in data.items()} if self.copy else data)
-
-    def removals(self, member, triangle, C):
-        self.removed.append((self._keep(member), self._keep(triangle), self._keep(C)))
-
-    def removal_table(self) -> dict[str, np.ndarray]:
-        """Every removal in order: member (R,), triangle (R,), C (R,)."""
-        if not self.removed:
-            return {"member": np.zeros(0, int), "triangle": np.zeros(0, int), "C": np.zeros(0)}
-        return {k: np.concatenate([r[i] for r in self.removed]) for i, k in enumerate(("member", "triangle", "C"))}
-
-    def series(self) -> dict[str, np.ndarray]:
-        """Rows sorted by (member, step)."""
-        if not self.chunks:
-            return {k: np.zeros(0) for k in SERIES_COLUMNS}
-        cat = {k: np.concatenate([c[k] for c in self.chunks]) for k in SERIES_COLUMNS}
-        order = np.lexsort((cat["step"], cat["member"]))
-        return {k: v[order] for k, v in cat.items()}
-
-    def snapshots(self) -> dict[int, dict[str, np.ndarray]]:
-        """Per member, every snapshot field stacked along a leading (S,) axis."""
-        return {m: {k: np.stack([s[k] for s in lst]) for k in lst[0]} for m, lst in self.snaps.items()}
 
 
 @dataclass(frozen=True)
@@ -381,7 +317,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
             alive_new[rows, victim[rows]] = False
             broke_step = broke_step.clone()
             broke_step[rows, victim[rows]] = st.steps[rows] + 1      # the removal order, for a replay
-            _record_removals(rec, rows, victim, C_try)
+            record_removals(rec, rows, victim, C_try)
         reached = accept & (C_try == target)
         cascade_new = remove & (layers.tau == 0)
         # the slope of U feeds the next initial guess; a step that follows a removal

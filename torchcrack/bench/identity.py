@@ -45,7 +45,7 @@ SCENES = {
 def outputs(name: str) -> dict[str, np.ndarray]:
     """Every output of scene ``name``, keyed ``"<part>.<field>"``."""
     n, L, lay, s = SCENES[name]
-    rec = MemoryRecorder(copy=True)
+    rec = MemoryRecorder()
     r = tc.simulate(tc.make_lattice("random", n, L, 0.5, 0), tc.Layers.of(**lay), tc.Settings(**s), recorder=rec)
     out = {f"series.{k}": v for k, v in rec.series().items()}
     for m, d in rec.snapshots().items():

@@ -131,7 +131,7 @@ def window(op, layers: Layers, st: State, p: Plan, **settings) -> dict:
 
     def hook(now: State) -> None:
         if mark["count"] == 0:
-            mark.update(t0=time.perf_counter(), first=now, chunk0=len(rec.chunks))
+            mark.update(t0=time.perf_counter(), first=now, row0=rec.n_rows)
         mark.update(count=mark["count"] + 1, t1=time.perf_counter(), last=now)
         if mark["count"] > p.passes:
             raise _Stop
@@ -140,11 +140,11 @@ def window(op, layers: Layers, st: State, p: Plan, **settings) -> dict:
         simulate(op, layers, s, state=restart(st), recorder=rec, progress=hook)
     except _Stop:
         pass
-    rows = rec.chunks[mark["chunk0"]:]
-    steps = sum(len(r["member"]) for r in rows)
-    rejected = int(sum(r["rejected"].sum() for r in rows))
+    rows = rec.arrivals(mark["row0"])
+    steps = len(rows["member"])
+    rejected = int(rows["rejected"].sum())
     return dict(wall=mark["t1"] - mark["t0"], steps=steps, solves=steps + rejected,
-                iters=float(sum(r["cg_iters"].sum() for r in rows)),
+                iters=float(rows["cg_iters"].sum()),
                 breaks=int((mark["last"].n_broken - mark["first"].n_broken).sum()),
                 rejected=rejected, C0=float(mark["first"].C.min()), C1=float(mark["last"].C.max()))
 
@@ -187,7 +187,7 @@ def record_systems(op, st: State, p: Plan) -> tuple[list, dict]:
                  recorder=rec, progress=hook)
     except _Stop:
         pass
-    rejected = sum(int(r["rejected"].sum()) for r in rec.chunks)
+    rejected = int(rec.arrivals()["rejected"].sum())
     return systems, dict(solves_per_step=1 + rejected / max(len(systems), 1))
 
 
