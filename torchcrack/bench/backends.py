@@ -208,6 +208,30 @@ def batch_vs_alone(n: int = 40, B: int = 16, C_end: float = 1.3, sample: int = 4
     return rows
 
 
+# (n, C_end, pairs) of the whole-run batch rows: the lattices either side of chunk.ALONE_SITES
+BATCH_RUNS_FULL = dict(ns=(40, 60, 100), C_end=1.5, pairs=2)
+BATCH_RUNS_QUICK = dict(ns=(16,), C_end=1.2, pairs=1)
+
+
+def batch_runs(quick: bool, say=print) -> list[dict]:
+    """Whole runs (C = 0 to C_end) of a batch against its layers alone, at each n of the plan, with the
+    batch ``[run] batch_size = 0`` resolves to there (:func:`torchcrack.chunk.auto_batch`), or 2 where
+    that is 1 (to show what a batch would cost); :func:`batch_vs_alone`'s rows, each with ``auto``."""
+    from .. import chunk
+    from . import speed
+    plan = BATCH_RUNS_QUICK if quick else BATCH_RUNS_FULL
+    rows = []
+    for n in plan["ns"]:
+        sites = make_lattice("random", n, speed.FULL.L, 0.5, 0).n_sites
+        auto = chunk.auto_batch(sites)
+        B = auto if auto > 1 else 2
+        say(f"whole-run batch n = {n} ({sites} sites, auto batch {auto}): batch of {B} against alone, "
+            f"to C = {plan['C_end']:g}")
+        for r in batch_vs_alone(n, B, C_end=plan["C_end"], sample=min(B, 4), pairs=plan["pairs"], say=say):
+            rows.append(dict(r, sites=sites, auto=auto))
+    return rows
+
+
 def whole_run(quick: bool, say=print) -> list[dict]:
     """The scene (Fig. 7's in the full mode) from C = 0 to C_end once per installed backend."""
     sc = WHOLE_QUICK if quick else WHOLE_FULL
@@ -229,7 +253,7 @@ def whole_run(quick: bool, say=print) -> list[dict]:
 
 
 def markdown(rows: list[dict], split: list[dict], whole: list[dict] | None, md_table,
-             factors: list[dict] = ()) -> list[str]:
+             factors: list[dict] = (), batches: list[dict] | None = None) -> list[str]:
     """The backend sections of speed.md."""
     lines = ["", "## Factor backends (issue 10)", ""]
     if factors:
@@ -261,4 +285,15 @@ def markdown(rows: list[dict], split: list[dict], whole: list[dict] | None, md_t
                                   ("cpu_s", "cpu s"), ("loop_s", "loop s"), ("solves", "solves"),
                                   ("broken", "broken"), ("first_break_C", "first break C"),
                                   ("vs_superlu", "wall / superlu"), ("cpu_vs_superlu", "cpu / superlu")])
+    if batches:
+        lines += ["", "### Batches over whole runs", "",
+                  "Layers of the scene (tau and Cs spread by +-5 %) from C = 0 to C_end in one batch against "
+                  "up to 4 of them alone, one process, CPU seconds per layer (setup included); pairs alternate "
+                  "which goes first. `auto` is what `[run] batch_size = 0` gives at that n: a batch ratio "
+                  "above 1 where auto batches, or below 1 where it runs layers alone, says the default is "
+                  "off on this machine. `bitwise`: every layer alone equals its batch row.", ""]
+        lines += md_table(batches, [("n", "n"), ("sites", "sites"), ("auto", "auto"), ("batch", "B"),
+                                    ("C_end", "C_end"), ("pair", "pair"), ("cpu_per_layer_batch", "batch s / layer"),
+                                    ("cpu_alone", "alone s / layer"), ("cpu_ratio", "batch / alone (cpu)"),
+                                    ("wall_ratio", "batch / alone (wall)"), ("bitwise", "bitwise")])
     return lines

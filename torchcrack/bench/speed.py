@@ -299,7 +299,8 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, whol
     """Measure every (n, B) and the shortcut rows; write speed.csv and speed.md; return a summary.
 
     Also the factor backends side by side (:mod:`torchcrack.bench.backends`: backends.csv,
-    split.csv) and, with ``whole_run``, a whole scene per backend (whole.csv)."""
+    split.csv) and, with ``whole_run``, a whole scene per backend (whole.csv) and whole runs of a
+    batch against its layers alone (batch_runs.csv)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     say = report.Progress(progress, "bench speed")
@@ -342,20 +343,22 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, whol
     rows.append(_row("shortcut", lat, f"calm window at C = {CALM_C}, batched", B,
                      window(op, spread_layers(p, B), repeat(calm, B), p)))
     say(f"shortcut calm window, B = {B}: {rows[-1]['ms_per_layer_step']:.2f} ms/layer-step")
-    split, factors, whole = _backend_extras(p, states, say, whole_run, quick)
+    split, factors, whole, batches = _backend_extras(p, states, say, whole_run, quick)
     total = time.perf_counter() - t_all
     report.write_csv(out / "speed.csv", rows, COLUMNS)
     report.write_csv(out / "backends.csv", back, list(back[0]))
     report.write_csv(out / "split.csv", split, list(split[0]))
     if whole:
         report.write_csv(out / "whole.csv", whole, list(whole[0]))
+        report.write_csv(out / "batch_runs.csv", batches, list(batches[0]))
     report.write_text(out / "speed.md", _markdown(p, rows, traffic, bandwidth, total, quick)
-                      + "\n".join(backends.markdown(back, split, whole, report.md_table, factors)) + "\n")
+                      + "\n".join(backends.markdown(back, split, whole, report.md_table, factors, batches)) + "\n")
     report.write_csv(out / "factors.csv", factors, list(factors[0]))
     summary = dict(rows=len(rows), seconds=round(total, 1), stream_GB_s=round(bandwidth / 1e9, 1))
     tgt = _targets(p, rows)
     summary.update({k: v for k, v in tgt.items() if k in ("batched_ms", "splu_ms", "cg_ms")})
-    summary["files"] = "speed.csv speed.md backends.csv split.csv factors.csv" + (" whole.csv" if whole else "")
+    summary["files"] = "speed.csv speed.md backends.csv split.csv factors.csv" + (" whole.csv batch_runs.csv"
+                                                                                  if whole else "")
     from . import dataset_cost                  # the dataset's section: its own dataset.csv / dataset.md
     summary.update(dataset_cost.run(out, quick=quick, progress=progress, with_scene=not quick))
     summary["files"] += " dataset.csv dataset.md"
@@ -363,7 +366,8 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, whol
 
 
 def _backend_extras(p: Plan, states: dict, say, whole_run: bool, quick: bool):
-    """The step's time split at shortcut_n (B = 1 and the target batch), and the opt-in whole runs."""
+    """The step's time split at shortcut_n (B = 1 and the target batch), and the opt-in whole runs
+    (one per backend, and batches against layers alone: :func:`backends.batch_runs`)."""
     lat, op, _, crack = states[p.shortcut_n]
     split, factors = [], backends.factor_table(op)
     for f in factors:
@@ -373,7 +377,9 @@ def _backend_extras(p: Plan, states: dict, say, whole_run: bool, quick: bool):
         for r in split[-len(backends.installed()):]:
             say(f"split n = {r['n']}, B = {B}, {r['solver']}: {r['ms_per_layer_trial']:.2f} ms/layer-trial = solve "
                 f"{r['solve_ms']:.2f} + product {r['product_ms']:.2f} + rest {r['rest_ms']:.2f}")
-    return split, factors, (backends.whole_run(quick, say) if whole_run else None)
+    if not whole_run:
+        return split, factors, None, None
+    return split, factors, backends.whole_run(quick, say), backends.batch_runs(quick, say)
 
 
 def _pick(rows, n, method, batch=None):
