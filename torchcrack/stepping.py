@@ -28,8 +28,8 @@ import torch
 
 from . import breaking, cg, energy, precond, relaxation, rules, slip, solvers
 from .lattice import Lattice
-from .recorder import SERIES_COLUMNS, MemoryRecorder, Recorder, record_removals  # noqa: F401 (re-exported)
 from .operator import KAPPA, StrainOperator, build
+from .recorder import SERIES_COLUMNS, MemoryRecorder, Recorder, record_removals  # noqa: F401 (re-exported)
 from .state import Layers, State
 from .stiffness import Stiffness
 from .warnings import TorchcrackWarning
