@@ -1,14 +1,16 @@
 """Issue 10's calm-pass targets against a plain step measured beside them: CPU ms per layer-trial of
 torchcrack's calm window (speed.window from C = 0.05, nothing slips or breaks) and per step of the
 expert's plain numpy + CHOLMOD script (torchcrack.bench.expert: one solve per step), on the same
-lattice, alternating, best of REPS. The expert's step is the difference of two runs (to C = 0.05 and
-to C = 0.05 + 0.001 STEPS), so its setup and factorization drop out. Needs scikit-sparse.
+lattice, alternating; torchcrack's window the best of REPS. The expert's step is the difference
+of two runs (to C = 0.05 and to C = 0.05 + 0.001 STEPS), so its setup and factorization drop out:
+the median of REPS such differences (a best-of of a difference would be biased low). Needs
+scikit-sparse.
 
     OMP_NUM_THREADS=1 python benchmarks/calm_plain.py 10,40 1,16 [REPS] [STEPS]
 
 Results: docs/performance.md, "Calm pass against a plain step".
 """
-import dataclasses, math, sys, time, types, warnings
+import dataclasses, math, statistics, sys, time, types, warnings
 
 import torch
 
@@ -32,7 +34,10 @@ def plain_ms(lat) -> float:
     kw = dict(mu=p.mu, tau=p.tau, Cs=p.Cs)
     short, long = expert.simulate(lat, C_end=C0, **kw), expert.simulate(lat, C_end=C0 + 1e-3 * steps, **kw)
     assert long.n_broken == 0 and not long.series["n_slip"].any(), "the window is not calm"
-    return 1e3 * (long.cpu_s - short.cpu_s) / (long.steps - short.steps)
+    ms = 1e3 * (long.cpu_s - short.cpu_s) / (long.steps - short.steps)
+    if not ms > 0:
+        raise SystemExit(f"calm_plain: the plain step timed {ms:.4f} ms (<= 0): raise STEPS")
+    return ms
 
 
 print("| n | sites | B | torchcrack calm ms / layer-trial | plain step ms | ratio |")
@@ -42,11 +47,12 @@ for n in ns:
     op = build(lat)
     calm, _ = speed.warm_states(lat, op, p)
     best = {B: math.inf for B in Bs}
-    plain = math.inf
+    plains = []
     for _ in range(reps):
-        plain = min(plain, plain_ms(lat))
+        plains.append(plain_ms(lat))
         for B in Bs:
             w = speed.window(op, speed.spread_layers(p, B), speed.repeat(calm, B), p)
             best[B] = min(best[B], 1e3 * w["wall"] / max(w["solves"], 1))
+    plain = statistics.median(plains)
     for B in Bs:
         print(f"| {n} | {lat.n_sites} | {B} | {best[B]:.3f} | {plain:.3f} | {best[B] / plain:.2f} |", flush=True)

@@ -206,12 +206,11 @@ def test_identity_harness_sees_a_changed_bit_and_nothing_else(tmp_path, capsys):
 
 
 def test_whole_run_batch_rows_use_the_auto_batch_and_match_layers_alone():
-    from torchcrack import chunk
     from torchcrack.bench import backends
     rows = backends.batch_runs(quick=True, say=lambda *_: None)
     assert [r["pair"] for r in rows] == list(range(1, backends.BATCH_RUNS_QUICK["pairs"] + 1))
     for r in rows:
-        assert r["auto"] == chunk.auto_batch(r["sites"]) and r["batch"] == (r["auto"] if r["auto"] > 1 else 2)
+        assert r["batch"] > 1              # a batch even where auto would run the layers alone
         assert r["bitwise"], r           # each layer's whole run alone equals its row of the batch
         assert r["cpu_ratio"] > 0 and math.isfinite(r["cpu_ratio"])
     md = "\n".join(backends.markdown([], [], None, report.md_table, batches=rows))

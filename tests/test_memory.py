@@ -85,9 +85,9 @@ C_END = "3.0"
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/status")
 def test_in_memory_recorder_grows_the_peak_rss_as_little_as_keeping_nothing():
     # 4 layers at n = 40 to C = 3 (about 3,000 passes, 12,000 rows): keeping each pass's small
-    # row arrays as handed over (before torchcrack.recorder.Columns) added 122 MB to the peak,
-    # against 35 MB for a recorder that keeps nothing (the loop's own working set); rows copied
-    # into growing columns add 38 MB
+    # row arrays as handed over (before torchcrack.recorder.Columns) added 75-156 MB to the peak
+    # (five runs), against 35 MB for a recorder that keeps nothing (the loop's own working set);
+    # rows copied into growing columns add 37-38 MB
     runs = {mode: subprocess.Popen([sys.executable, "-c", RECORDER_SCRIPT, mode, C_END], stdout=subprocess.PIPE,
                                    stderr=subprocess.PIPE, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
             for mode in ("default", "null")}      # two processes side by side: each peak is its own

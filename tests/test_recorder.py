@@ -27,6 +27,17 @@ def test_columns_across_growth_equal_the_concatenation():
     np.testing.assert_array_equal(col.table(1601)["a"], np.concatenate([p["a"] for p in parts])[1601:])
 
 
+def test_columns_promote_a_dtype_as_concatenate_does():
+    col = Columns(("a",))
+    col.append({"a": np.array([1, 2], np.int64)})
+    col.append({"a": np.array([2.5], np.float64)})
+    col.append({"a": np.array([0.1], np.float32)})
+    want = np.concatenate([np.array([1, 2], np.int64), np.array([2.5]), np.array([0.1], np.float32)])
+    got = col.table()["a"]
+    assert got.dtype == want.dtype == np.float64
+    np.testing.assert_array_equal(got, want)
+
+
 def test_memory_recorder_keeps_copies_and_sorts_the_series():
     rec = MemoryRecorder()
     first = _rows([2, 0, 1], [1, 1, 1])

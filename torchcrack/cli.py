@@ -206,7 +206,7 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="small sizes, for CI")
     b.add_argument("--whole-run", action="store_true",
                    help="speed: also run the Fig. 7 scene to C = 10 once per solver backend, and whole runs of "
-                        "a batch against its layers alone at n = 40, 60, 100 (minutes)")
+                        "a batch against its layers alone at n = 40, 60, 100 (full mode; minutes)")
     b.add_argument("--pairs", type=int, help="expert: torchcrack/expert pairs of whole runs (default 2; quick 1)")
     b.add_argument("--quiet", action="store_true")
     b.set_defaults(func=_cmd_bench)

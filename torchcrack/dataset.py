@@ -179,7 +179,7 @@ def finalize(out: Path, cfg, members: list[dict], results: dict, complete: bool,
 def _series(out: Path):
     """series.csv (or, after an interruption, its parts) as one DataFrame sorted by (member, step)."""
     import pandas as pd
-    from .stepping import SERIES_COLUMNS
+    from .recorder import SERIES_COLUMNS
     from . import tables
     frames = [pd.read_csv(out / "series.csv")] if (out / "series.csv").exists() else []
     for p in sorted(out.glob("series.part*.csv")):      # an interrupted run's chunk parts: no header,

@@ -5,7 +5,8 @@ step) and, when layers break, one small removal table. The in-memory recorder co
 into columns that grow by doubling, so that a long run holds one array per column rather
 than one small array per column per pass. Kept as handed over, those small arrays (each
 holding a torch storage, allocated between the loop's large temporaries) pinned glibc's heap:
-8 layers at n = 100 to C = 1.3 peaked at 2.6 GB of RSS with them (``benchmarks/recorder_memory.py``).
+8 layers at n = 100 to C = 1.3 peaked at 2.6-2.9 GB of RSS with them, 0.5 GB without
+(``benchmarks/recorder_memory.py``).
 """
 from __future__ import annotations
 
@@ -36,8 +37,8 @@ class Recorder(Protocol):
 class Columns:
     """A table that rows are appended to: one array per column, grown by doubling.
 
-    Column dtypes are those of the first table appended (a run hands over the same dtypes
-    every pass)."""
+    A column's dtype is that of its first rows, promoted (as ``np.concatenate`` would) when
+    later rows need more: a float64 call after a float32 one into the same recorder."""
 
     def __init__(self, names: tuple[str, ...]):
         self.names = names
@@ -53,10 +54,11 @@ class Columns:
         if not self._cols:
             self._cols = {c: np.empty(max(1024, k), np.asarray(table[c]).dtype) for c in self.names}
         cap = len(self._cols[self.names[0]])
-        if self._n + k > cap:
-            grown = max(2 * cap, self._n + k)
-            for c, a in self._cols.items():
-                b = np.empty(grown, a.dtype)
+        grown = max(2 * cap, self._n + k) if self._n + k > cap else cap
+        for c, a in self._cols.items():
+            dtype = np.result_type(a.dtype, np.asarray(table[c]).dtype)
+            if grown != cap or dtype != a.dtype:
+                b = np.empty(grown, dtype)
                 b[:self._n] = a[:self._n]
                 self._cols[c] = b
         for c in self.names:
@@ -76,7 +78,8 @@ class MemoryRecorder:
 
     Everything handed over is copied (rows and removals into :class:`Columns`, snapshot
     fields into arrays of their own), so what it keeps never shares memory with the loop's
-    tensors and pickles as it is (a segment's results travel from a pool process to the driver)."""
+    tensors: the tables it gives back (copies, without the columns' spare capacity) travel
+    from a pool process to the driver as they are."""
 
     def __init__(self):
         self._rows = Columns(SERIES_COLUMNS)

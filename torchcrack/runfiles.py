@@ -16,7 +16,7 @@ import numpy as np
 from . import atomic, config as config_mod, dataset, render, tables
 from .chunk import Chunk, lattice_of
 from .lattice import Lattice
-from .stepping import SERIES_COLUMNS
+from .recorder import SERIES_COLUMNS
 
 MEMBER_COLUMNS = ("member", "mu", "tau", "Cs", "seed", "status", "first_break_C", "n_broken_final")
 
@@ -142,7 +142,7 @@ def write_members(out: Path, members: list[dict], results: dict[int, dict]) -> N
 def write_removals(out: Path, chunk: Chunk, removed: list, n_broken: np.ndarray) -> None:
     """removals/m{member}.npz of the chunk's layers that broke in this segment: triangle (R,), C (R,).
 
-    ``removed``: [(local, triangle, C)] per pass, in order; ``n_broken`` (B,): removals per
+    ``removed``: [(local, triangle, C)], each (R,), in the order of removal; ``n_broken`` (B,): removals per
     layer after the segment. A layer's file keeps its first ``n_broken - new`` rows (those
     before the segment: a resumed run cuts off what came after its checkpoint) and gets the
     new ones appended."""

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import config as config_mod, dataset, make_lattice, raster, statistics
-from ..stepping import SERIES_COLUMNS
+from ..recorder import SERIES_COLUMNS
 from . import report
 
 COLUMNS = ["what", "n", "resolution", "triangles", "ms"]

@@ -350,6 +350,7 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, whol
     report.write_csv(out / "split.csv", split, list(split[0]))
     if whole:
         report.write_csv(out / "whole.csv", whole, list(whole[0]))
+    if batches:
         report.write_csv(out / "batch_runs.csv", batches, list(batches[0]))
     report.write_text(out / "speed.md", _markdown(p, rows, traffic, bandwidth, total, quick)
                       + "\n".join(backends.markdown(back, split, whole, report.md_table, factors, batches)) + "\n")
