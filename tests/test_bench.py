@@ -216,3 +216,16 @@ def test_whole_run_batch_rows_use_the_auto_batch_and_match_layers_alone():
     md = "\n".join(backends.markdown([], [], None, report.md_table, batches=rows))
     table = md.split("### Batches over whole runs")[1]
     assert table.count(f"| {rows[0]['n']} | {rows[0]['sites']} |") == len(rows)
+
+
+def test_fig7_target_line_reads_the_whole_run_of_the_backend_a_run_picks():
+    from torchcrack import solvers
+    picked = solvers.resolve("auto")
+    whole = [dict(solver=s, wall_s=400.0) for s in solvers.SOLVERS[1:] if s != picked] + \
+        [dict(solver=picked, wall_s=61.25)]
+    line = speed._fig7_target(whole, quick=False)
+    assert f"61.2 s with {picked}" in line and "(met;" in line
+    whole[-1]["wall_s"] = 300.0
+    assert "NOT met" in speed._fig7_target(whole, quick=False)
+    assert "not run without `--whole-run`" in speed._fig7_target(None, quick=False)
+    assert "quick mode" in speed._fig7_target(whole, quick=True)

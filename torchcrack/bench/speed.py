@@ -40,7 +40,7 @@ import numpy as np
 import scipy.sparse.linalg as spla
 import torch
 
-from .. import Layers, MemoryRecorder, Settings, State, make_lattice, simulate
+from .. import Layers, MemoryRecorder, Settings, State, make_lattice, simulate, solvers
 from ..operator import build
 from ..stiffness import Stiffness, assemble
 from . import backends, report
@@ -352,7 +352,7 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, whol
         report.write_csv(out / "whole.csv", whole, list(whole[0]))
     if batches:
         report.write_csv(out / "batch_runs.csv", batches, list(batches[0]))
-    report.write_text(out / "speed.md", _markdown(p, rows, traffic, bandwidth, total, quick)
+    report.write_text(out / "speed.md", _markdown(p, rows, traffic, bandwidth, total, quick, whole)
                       + "\n".join(backends.markdown(back, split, whole, report.md_table, factors, batches)) + "\n")
     report.write_csv(out / "factors.csv", factors, list(factors[0]))
     summary = dict(rows=len(rows), seconds=round(total, 1), stream_GB_s=round(bandwidth / 1e9, 1))
@@ -405,7 +405,21 @@ def _targets(p: Plan, rows: list[dict]) -> dict:
                 steps_per_run=10.0 / 1e-3)   # accepted steps at dt = dt_max: a lower bound
 
 
-def _markdown(p: Plan, rows, traffic, bandwidth, total, quick) -> str:
+def _fig7_target(whole: list[dict] | None, quick: bool) -> str:
+    """The target line of the Fig. 7 scene to C = 10, from the whole runs when this invocation made them."""
+    head = "- `configs/fig7.toml` to C = 10 in under 5 minutes on 2 cores: "
+    if not whole:
+        return head + "not run without `--whole-run` (or time `torchcrack run configs/fig7.toml`)."
+    if quick:
+        return head + "not measured in the quick mode (its whole runs are a small scene)."
+    best = solvers.resolve("auto")
+    r = next((w for w in whole if w["solver"] == best), whole[0])
+    ok = r["wall_s"] < 300
+    return (head + f"{r['wall_s']:.1f} s with {r['solver']}, the backend a run picks here "
+            f"({'met' if ok else 'NOT met'}; the scene without its snapshots, \"Whole run per backend\" below).")
+
+
+def _markdown(p: Plan, rows, traffic, bandwidth, total, quick, whole: list[dict] | None = None) -> str:
     t = _targets(p, rows)
     cols = [("n", "n"), ("unknowns", "unknowns"), ("method", "method"), ("batch", "B"), ("C0", "C from", 5),
             ("C1", "C to", 5), ("layer_steps", "layer-steps"), ("ms_per_layer_step", "ms / layer-step"),
@@ -451,7 +465,7 @@ def _markdown(p: Plan, rows, traffic, bandwidth, total, quick) -> str:
               f"- n = {t['n']}, batch {t['B']}: torchcrack {t['batched_ms']:.2f} ms per layer-step; scipy splu reused "
               f"{t['splu_ms']:.2f} ms ({'met' if ok_c else 'NOT met'}: at most splu); scipy Jacobi CG {t['cg_ms']:.2f} "
               f"ms = {t['cg_ms'] / t['batched_ms']:.1f}x ({'met' if ok_b else 'NOT met'}: at least 20x).",
-              "- `configs/fig7.toml` to C = 10 in under 5 minutes on 2 cores: not run by this benchmark; see closing note.",
+              _fig7_target(whole, quick),
               f"- 16-layer sweep at n = {t['n']} to C = 10 in under 30 minutes: ESTIMATE {sweep_lo:.1f}-{sweep_hi:.1f} "
               f"min = 16 layers x {t['steps_per_run']:.0f} accepted steps (C_end / dt_max; cracking adds rejected "
               f"trials and shorter steps, priced into the per-step times) x {t['calm_ms']:.2f} ms (calm window, "
