@@ -229,3 +229,27 @@ def test_fig7_target_line_reads_the_whole_run_of_the_backend_a_run_picks():
     assert "NOT met" in speed._fig7_target(whole, quick=False)
     assert "not run without `--whole-run`" in speed._fig7_target(None, quick=False)
     assert "quick mode" in speed._fig7_target(whole, quick=True)
+
+
+def test_calm_target_lines_name_the_bounded_cases_with_their_verdicts():
+    from torchcrack.bench import calm
+    rows = [dict(n=10, batch=1, calm_ms=0.6, plain_ms=0.5, ratio=1.2, bound=1.5, met=True),
+            dict(n=10, batch=16, calm_ms=0.05, plain_ms=0.03, ratio=1.7, bound=math.nan, met=None),
+            dict(n=40, batch=16, calm_ms=0.3, plain_ms=0.3, ratio=1.0, bound=0.5, met=False),
+            dict(n=40, batch=16, calm_ms=0.3, plain_ms=math.nan, ratio=math.nan, bound=0.5, met=None)]
+    lines = calm.target_lines(rows)
+    assert len(lines) == 3 and "not measured" in lines[2]
+    assert "n = 10, B = 1" in lines[0] and "(met: at most 1.5x" in lines[0]
+    assert "n = 40, B = 16" in lines[1] and "NOT met: at most 0.5x" in lines[1]
+
+
+@pytest.mark.skipif(not __import__("torchcrack").solvers.installed("cholmod"), reason="the plain step needs CHOLMOD")
+def test_calm_vs_plain_times_a_calm_window_against_the_plain_step():
+    from torchcrack.bench import calm
+    rows = calm.calm_vs_plain(ns=(10,), batches=(1, 4), reps=1, steps=50, say=lambda *_: None)
+    assert [(r["n"], r["batch"]) for r in rows] == [(10, 1), (10, 4)]
+    for r in rows:
+        assert r["calm_ms"] > 0 and (math.isnan(r["plain_ms"]) or r["plain_ms"] > 0)
+    assert rows[0]["met"] == (rows[0]["ratio"] <= 1.5) and rows[1]["met"] is None
+    md = speed._calm_markdown(rows)
+    assert "## Calm pass against a plain step" in md and md.count("| 10 | 120 |") == 2

@@ -24,7 +24,8 @@ excluded, it is paid once per run) and, for the baselines, solves and factorizat
 Also: rows for the shortcuts (Cs = inf skips slip; tau = 0 is a quasi-static cascade;
 the calm phase before any slip or break, where U is extrapolated exactly and CG needs
 0-1 iterations), and the memory traffic of the sparse products against the stream
-bandwidth of a large numpy copy.
+bandwidth of a large numpy copy. In the full mode, where CHOLMOD imports, issue 10's calm pass
+against a plain step measured beside it (:mod:`torchcrack.bench.calm`: calm.csv and a section).
 
 Output: ``speed.csv`` (:data:`COLUMNS`) and ``speed.md`` in ``out_dir``.
 """
@@ -43,7 +44,7 @@ import torch
 from .. import Layers, MemoryRecorder, Settings, State, make_lattice, simulate, solvers
 from ..operator import build
 from ..stiffness import Stiffness, assemble
-from . import backends, report
+from . import backends, calm, report
 
 COLUMNS = ["section", "n", "unknowns", "method", "batch", "C0", "C1", "layer_steps", "ms_per_layer_step",
            "layer_steps_per_s", "solves_per_step", "cg_iters_per_solve", "breaks_per_step", "rejected_per_step"]
@@ -344,6 +345,8 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, whol
                      window(op, spread_layers(p, B), repeat(calm, B), p)))
     say(f"shortcut calm window, B = {B}: {rows[-1]['ms_per_layer_step']:.2f} ms/layer-step")
     split, factors, whole, batches = _backend_extras(p, states, say, whole_run, quick)
+    # issue 10's calm-pass targets against the expert's plain step (full mode, where CHOLMOD imports)
+    calm_rows = calm.calm_vs_plain(say=say) if not quick and solvers.installed("cholmod") else []
     total = time.perf_counter() - t_all
     report.write_csv(out / "speed.csv", rows, COLUMNS)
     report.write_csv(out / "backends.csv", back, list(back[0]))
@@ -352,14 +355,18 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, whol
         report.write_csv(out / "whole.csv", whole, list(whole[0]))
     if batches:
         report.write_csv(out / "batch_runs.csv", batches, list(batches[0]))
-    report.write_text(out / "speed.md", _markdown(p, rows, traffic, bandwidth, total, quick, whole)
-                      + "\n".join(backends.markdown(back, split, whole, report.md_table, factors, batches)) + "\n")
+    if calm_rows:
+        report.write_csv(out / "calm.csv", calm_rows, list(calm_rows[0]))
+    report.write_text(out / "speed.md", _markdown(p, rows, traffic, bandwidth, total, quick, whole, calm_rows)
+                      + "\n".join(backends.markdown(back, split, whole, report.md_table, factors, batches)) + "\n"
+                      + _calm_markdown(calm_rows))
     report.write_csv(out / "factors.csv", factors, list(factors[0]))
     summary = dict(rows=len(rows), seconds=round(total, 1), stream_GB_s=round(bandwidth / 1e9, 1))
     tgt = _targets(p, rows)
     summary.update({k: v for k, v in tgt.items() if k in ("batched_ms", "splu_ms", "cg_ms")})
     summary["files"] = "speed.csv speed.md backends.csv split.csv factors.csv" + (" whole.csv batch_runs.csv"
-                                                                                  if whole else "")
+                                                                                  if whole else "") \
+        + (" calm.csv" if calm_rows else "")
     from . import dataset_cost                  # the dataset's section: its own dataset.csv / dataset.md
     summary.update(dataset_cost.run(out, quick=quick, progress=progress, with_scene=not quick))
     summary["files"] += " dataset.csv dataset.md"
@@ -419,7 +426,22 @@ def _fig7_target(whole: list[dict] | None, quick: bool) -> str:
             f"({'met' if ok else 'NOT met'}; the scene without its snapshots, \"Whole run per backend\" below).")
 
 
-def _markdown(p: Plan, rows, traffic, bandwidth, total, quick, whole: list[dict] | None = None) -> str:
+def _calm_markdown(calm_rows: list[dict]) -> str:
+    """The section of the calm pass against a plain step (empty without its rows)."""
+    if not calm_rows:
+        return ""
+    lines = ["", "## Calm pass against a plain step (issue 10)", "",
+             "torchcrack's calm window (passes from C = 0.05, nothing slips or breaks; best of 3, wall ms per "
+             "layer-trial) against the expert's plain numpy + CHOLMOD step on the same lattice (one solve per "
+             "step; the median of 3 differences of two runs), alternating (`torchcrack.bench.calm`).", ""]
+    lines += report.md_table(calm_rows, [("n", "n"), ("sites", "sites"), ("batch", "B"), ("calm_ms", "torchcrack ms"),
+                                         ("plain_ms", "plain step ms"), ("ratio", "ratio"), ("bound", "target (at most)"),
+                                         ("met", "met")])
+    return "\n".join(lines) + "\n"
+
+
+def _markdown(p: Plan, rows, traffic, bandwidth, total, quick, whole: list[dict] | None = None,
+              calm_rows: list[dict] = ()) -> str:
     t = _targets(p, rows)
     cols = [("n", "n"), ("unknowns", "unknowns"), ("method", "method"), ("batch", "B"), ("C0", "C from", 5),
             ("C1", "C to", 5), ("layer_steps", "layer-steps"), ("ms_per_layer_step", "ms / layer-step"),
@@ -472,4 +494,7 @@ def _markdown(p: Plan, rows, traffic, bandwidth, total, quick, whole: list[dict]
               f"batch {t['B']}) ... {t['batched_ms']:.2f} ms (cracking window, batch {t['B']}) per layer-step. "
               f"An estimate, not a measured run: the calm phase (C < ~1) is about a tenth of the run, the rest is "
               f"the post-crack phase, whose step cost lies between these two."]
+    lines += calm.target_lines(list(calm_rows)) or [
+        "- calm-pass targets against a plain step: measured in the full mode where CHOLMOD imports (the plain step "
+        "is the expert's CHOLMOD script); `python benchmarks/calm_plain.py 10,40 1,16` by CPU time."]
     return "\n".join(lines) + "\n"
