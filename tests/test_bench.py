@@ -129,6 +129,10 @@ def test_speed_files_and_columns(spd):
     md = (out / "speed.md").read_text()
     for heading in ("## Per layer and accepted step", "## Shortcuts", "## Memory traffic", "## Targets"):
         assert heading in md
+    from torchcrack import solvers
+    if solvers.installed("cholmod"):      # the calm pass against the expert's plain step, with its verdict
+        assert "## Calm pass against a plain step" in md and (out / "calm.csv").exists()
+        assert "- calm pass, n = 10, B = 1: " in md.split("## Targets")[1]
 
 
 @pytest.mark.slow

@@ -24,8 +24,9 @@ excluded, it is paid once per run) and, for the baselines, solves and factorizat
 Also: rows for the shortcuts (Cs = inf skips slip; tau = 0 is a quasi-static cascade;
 the calm phase before any slip or break, where U is extrapolated exactly and CG needs
 0-1 iterations), and the memory traffic of the sparse products against the stream
-bandwidth of a large numpy copy. In the full mode, where CHOLMOD imports, issue 10's calm pass
-against a plain step measured beside it (:mod:`torchcrack.bench.calm`: calm.csv and a section).
+bandwidth of a large numpy copy. Where CHOLMOD imports, issue 10's calm pass against a plain step
+measured beside it (:mod:`torchcrack.bench.calm`: calm.csv and a section; n = 10 and 40 in the
+full mode, a small case in the quick one).
 
 Output: ``speed.csv`` (:data:`COLUMNS`) and ``speed.md`` in ``out_dir``.
 """
@@ -44,7 +45,8 @@ import torch
 from .. import Layers, MemoryRecorder, Settings, State, make_lattice, simulate, solvers
 from ..operator import build
 from ..stiffness import Stiffness, assemble
-from . import backends, calm, report
+from . import backends, report
+from . import calm as calm_pass      # the module; `calm` is a State in run()
 
 COLUMNS = ["section", "n", "unknowns", "method", "batch", "C0", "C1", "layer_steps", "ms_per_layer_step",
            "layer_steps_per_s", "solves_per_step", "cg_iters_per_solve", "breaks_per_step", "rejected_per_step"]
@@ -345,8 +347,11 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, whol
                      window(op, spread_layers(p, B), repeat(calm, B), p)))
     say(f"shortcut calm window, B = {B}: {rows[-1]['ms_per_layer_step']:.2f} ms/layer-step")
     split, factors, whole, batches = _backend_extras(p, states, say, whole_run, quick)
-    # issue 10's calm-pass targets against the expert's plain step (full mode, where CHOLMOD imports)
-    calm_rows = calm.calm_vs_plain(say=say) if not quick and solvers.installed("cholmod") else []
+    # issue 10's calm-pass targets against the expert's plain step (where CHOLMOD imports; a small
+    # case in the quick mode)
+    calm_rows = [] if not solvers.installed("cholmod") else \
+        calm_pass.calm_vs_plain(ns=(10,), batches=(1, 4), reps=1, steps=50, say=say) if quick else \
+        calm_pass.calm_vs_plain(say=say)
     total = time.perf_counter() - t_all
     report.write_csv(out / "speed.csv", rows, COLUMNS)
     report.write_csv(out / "backends.csv", back, list(back[0]))
@@ -494,7 +499,7 @@ def _markdown(p: Plan, rows, traffic, bandwidth, total, quick, whole: list[dict]
               f"batch {t['B']}) ... {t['batched_ms']:.2f} ms (cracking window, batch {t['B']}) per layer-step. "
               f"An estimate, not a measured run: the calm phase (C < ~1) is about a tenth of the run, the rest is "
               f"the post-crack phase, whose step cost lies between these two."]
-    lines += calm.target_lines(list(calm_rows)) or [
-        "- calm-pass targets against a plain step: measured in the full mode where CHOLMOD imports (the plain step "
-        "is the expert's CHOLMOD script); `python benchmarks/calm_plain.py 10,40 1,16` by CPU time."]
+    lines += calm_pass.target_lines(list(calm_rows)) or [
+        "- calm-pass targets against a plain step: measured where CHOLMOD imports (the plain step is the expert's "
+        "CHOLMOD script); `python benchmarks/calm_plain.py 10,40 1,16` by CPU time."]
     return "\n".join(lines) + "\n"
