@@ -436,9 +436,10 @@ def _calm_markdown(calm_rows: list[dict]) -> str:
     if not calm_rows:
         return ""
     lines = ["", "## Calm pass against a plain step (issue 10)", "",
-             "torchcrack's calm window (passes from C = 0.05, nothing slips or breaks; best of 3, wall ms per "
-             "layer-trial) against the expert's plain numpy + CHOLMOD step on the same lattice (one solve per "
-             "step; the median of 3 differences of two runs), alternating (`torchcrack.bench.calm`).", ""]
+             "torchcrack's calm window (passes from C = 0.05, nothing slips or breaks; the best of the repeats, "
+             "wall ms per layer-trial) against the expert's plain numpy + CHOLMOD step on the same lattice (one "
+             "solve per step; the median of the repeats' differences of two runs), alternating "
+             "(`torchcrack.bench.calm`; 3 repeats in the full mode, 1 in the quick one).", ""]
     lines += report.md_table(calm_rows, [("n", "n"), ("sites", "sites"), ("batch", "B"), ("calm_ms", "torchcrack ms"),
                                          ("plain_ms", "plain step ms"), ("ratio", "ratio"), ("bound", "target (at most)"),
                                          ("met", "met")])
