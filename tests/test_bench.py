@@ -209,7 +209,7 @@ def test_identity_harness_sees_a_changed_bit_and_nothing_else(tmp_path, capsys):
     assert identity.differences(ref, new) == ["series.energy", "state.steps", "status"]
 
 
-def test_whole_run_batch_rows_use_the_auto_batch_and_match_layers_alone():
+def test_whole_run_batch_rows_are_batches_whose_layers_alone_match_them():
     from torchcrack.bench import backends
     rows = backends.batch_runs(quick=True, say=lambda *_: None)
     assert [r["pair"] for r in rows] == list(range(1, backends.BATCH_RUNS_QUICK["pairs"] + 1))
@@ -250,10 +250,12 @@ def test_calm_target_lines_name_the_bounded_cases_with_their_verdicts():
 @pytest.mark.skipif(not __import__("torchcrack").solvers.installed("cholmod"), reason="the plain step needs CHOLMOD")
 def test_calm_vs_plain_times_a_calm_window_against_the_plain_step():
     from torchcrack.bench import calm
-    rows = calm.calm_vs_plain(ns=(10,), batches=(1, 4), reps=1, steps=50, say=lambda *_: None)
+    rows = calm.calm_vs_plain(ns=(10,), batches=(1, 4), reps=1, steps=200, say=lambda *_: None)
     assert [(r["n"], r["batch"]) for r in rows] == [(10, 1), (10, 4)]
     for r in rows:
         assert r["calm_ms"] > 0 and (math.isnan(r["plain_ms"]) or r["plain_ms"] > 0)
-    assert rows[0]["met"] == (rows[0]["ratio"] <= 1.5) and rows[1]["met"] is None
+    # a busy machine can time the plain step's difference at <= 0: then no verdict (NaN, "not measured")
+    timed = math.isfinite(rows[0]["plain_ms"])
+    assert rows[0]["met"] == ((rows[0]["ratio"] <= 1.5) if timed else None) and rows[1]["met"] is None
     md = speed._calm_markdown(rows)
     assert "## Calm pass against a plain step" in md and md.count("| 10 | 120 |") == 2

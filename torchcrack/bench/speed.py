@@ -350,7 +350,7 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, whol
     # issue 10's calm-pass targets against the expert's plain step (where CHOLMOD imports; a small
     # case in the quick mode)
     calm_rows = [] if not solvers.installed("cholmod") else \
-        calm_pass.calm_vs_plain(ns=(10,), batches=(1, 4), reps=1, steps=50, say=say) if quick else \
+        calm_pass.calm_vs_plain(ns=(10,), batches=(1, 4), reps=1, steps=200, say=say) if quick else \
         calm_pass.calm_vs_plain(say=say)
     total = time.perf_counter() - t_all
     report.write_csv(out / "speed.csv", rows, COLUMNS)
