@@ -281,6 +281,26 @@ def test_auto_workers_rule():
     assert auto_workers(10, AUTO_MIN_WORK // 10 - 1, 1.0, cores=4) == 1
 
 
+def _interrupted_run(cfg, out, at: int = 3) -> None:
+    """rundir.run of cfg into out, interrupted (KeyboardInterrupt) at its at-th progress report."""
+    calls = [0]
+
+    def interrupt(p):
+        calls[0] += 1
+        if calls[0] == at:
+            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        rundir.run(cfg, out, progress=interrupt)
+
+
+def _assert_same_outputs_but_config(whole, out) -> None:
+    """Every file of the two run directories equal, less their config.toml and the dataset's copy."""
+    a, b = _files(whole), _files(out)
+    for name in ("config.toml", "dataset/config.toml"):
+        a.pop(name), b.pop(name)
+    assert a == b
+
+
 @pytest.mark.parametrize("key", ["workers", "batch_size"])
 def test_automatic_chunking_is_resolved_once_and_a_resume_keeps_it(sweep, tmp_path, monkeypatch, key):
     """A run with workers = 0 (or batch_size = 0) records the value it resolved to (the chunks depend
@@ -299,25 +319,15 @@ def test_automatic_chunking_is_resolved_once_and_a_resume_keeps_it(sweep, tmp_pa
         auto, first, then = (chunk, "auto_batch"), 2, 3
     assert getattr(base.run, key) == 0
     monkeypatch.setattr(*auto, lambda *a, **k: first)
-    calls = [0]
-
-    def interrupt(p):
-        calls[0] += 1
-        if calls[0] == 3:
-            raise KeyboardInterrupt
     out = tmp_path / "auto"
-    with pytest.raises(KeyboardInterrupt):
-        rundir.run(base, out, progress=interrupt)
+    _interrupted_run(base, out)
     assert getattr(config.load(out / "config.toml").run, key) == first
     assert runstatus.read(out).state == "interrupted"
     monkeypatch.setattr(*auto, lambda *a, **k: then)
     rundir.resume(out, base)
     assert runstatus.read(out).state == "complete"
     assert getattr(config.load(out / "config.toml").run, key) == first
-    a, b = _files(whole), _files(out)
-    for name in ("config.toml", "dataset/config.toml"):     # they differ in workers or batch_size
-        a.pop(name), b.pop(name)
-    assert a == b
+    _assert_same_outputs_but_config(whole, out)      # the configs differ in workers or batch_size
 
 
 def test_auto_batch_rule():
@@ -338,22 +348,12 @@ def test_a_config_toml_older_than_the_automatic_keys_resumes_with_the_old_defaul
     root, whole = sweep
     base = config.load(root / "c.toml")
     base = dataclasses.replace(base, run=dataclasses.replace(base.run, batch_size=16, workers=1))
-    calls = [0]
-
-    def interrupt(p):
-        calls[0] += 1
-        if calls[0] == 3:
-            raise KeyboardInterrupt
     out = tmp_path / "old"
-    with pytest.raises(KeyboardInterrupt):
-        rundir.run(base, out, progress=interrupt)
+    _interrupted_run(base, out)
     text = (out / "config.toml").read_text()
     (out / "config.toml").write_text("\n".join(l for l in text.split("\n")
                                                if not l.startswith(("workers =", "batch_size ="))))
     assert config.load(out / "config.toml").run.batch_size == 0
     rundir.resume(out)
     assert runstatus.read(out).state == "complete"
-    a, b = _files(whole), _files(out)
-    for name in ("config.toml", "dataset/config.toml"):
-        a.pop(name), b.pop(name)
-    assert a == b
+    _assert_same_outputs_but_config(whole, out)
