@@ -151,15 +151,13 @@ def advance(cfg, chunk: Chunk, ckpt: dict | None, seconds: float, stop=None,
     faults.point("segment")
     res = simulate(_operator(cfg, chunk.seed), layers, settings, state=state, recorder=rec,
                    progress=tell, stop=halt)
-    removed = rec.removal_table()
     before = ckpt["status"] if ckpt is not None else [None] * len(chunk.members)
     status = [b if b is not None and b.startswith("failed") else s for b, s in zip(before, res.status)]
     return dict(chunk=chunk.index, state=checkpoint.state_dict(res.state), status=status,
                 done=all(s != "incomplete" for s in status),
                 segment=(ckpt["segment"] + 1) if ckpt is not None else 1,
-                rows=[rec.arrivals()] if rec.n_rows else [],
-                snapshots=[(int(m), d) for m, d in rec.snapshot_list()],
-                removals=[(removed["member"], removed["triangle"], removed["C"])] if len(removed["C"]) else [],
+                rows=rec.arrivals(), snapshots=[(int(m), d) for m, d in rec.snapshot_list()],
+                removals=rec.removal_table(),
                 **(dict(interrupt=interrupt[0]) if interrupt else {}))
 
 

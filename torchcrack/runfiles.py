@@ -100,15 +100,15 @@ def checkpoint_path(out: Path, k: int) -> Path:
     return out / "checkpoints" / f"chunk{k:03d}.pt"
 
 
-def append_rows(path: Path, chunk: Chunk, tabs: list[dict]) -> int:
-    """Append a segment's series rows (local member index) to the chunk's part; return its new length."""
+def append_rows(path: Path, chunk: Chunk, t: dict) -> int:
+    """Append a segment's series rows (SERIES_COLUMNS, (R,) each; local member index) to the
+    chunk's part; return its new length."""
     with open(path, "a", newline="") as f:
         w = csv.writer(f)
-        for t in tabs:
-            for r in range(len(t["member"])):
-                w.writerow([chunk.members[int(t["member"][r])]["member"], int(t["step"][r]), repr(float(t["C"][r])),
-                            repr(float(t["dt"][r])), repr(float(t["energy"][r])), int(t["n_broken"][r]),
-                            int(t["n_slip"][r]), int(t["cg_iters"][r]), int(t["rejected"][r])])
+        for r in range(len(t["member"])):
+            w.writerow([chunk.members[int(t["member"][r])]["member"], int(t["step"][r]), repr(float(t["C"][r])),
+                        repr(float(t["dt"][r])), repr(float(t["energy"][r])), int(t["n_broken"][r]),
+                        int(t["n_slip"][r]), int(t["cg_iters"][r]), int(t["rejected"][r])])
         f.flush()
         os.fsync(f.fileno())
         return f.tell()
@@ -139,18 +139,16 @@ def write_members(out: Path, members: list[dict], results: dict[int, dict]) -> N
                         r["first_break_C"], r["n_broken_final"]])
 
 
-def write_removals(out: Path, chunk: Chunk, removed: list, n_broken: np.ndarray) -> None:
+def write_removals(out: Path, chunk: Chunk, removed: dict, n_broken: np.ndarray) -> None:
     """removals/m{member}.npz of the chunk's layers that broke in this segment: triangle (R,), C (R,).
 
-    ``removed``: [(local, triangle, C)], each (R,), in the order of removal; ``n_broken`` (B,): removals per
-    layer after the segment. A layer's file keeps its first ``n_broken - new`` rows (those
-    before the segment: a resumed run cuts off what came after its checkpoint) and gets the
-    new ones appended."""
-    if not removed:
+    ``removed``: the segment's removals in order, member (local index), triangle, C, (R,) each;
+    ``n_broken`` (B,): removals per layer after the segment. A layer's file keeps its first
+    ``n_broken - new`` rows (those before the segment: a resumed run cuts off what came after its
+    checkpoint) and gets the new ones appended."""
+    local, tri, C = removed["member"], removed["triangle"], removed["C"]
+    if not len(local):
         return
-    local = np.concatenate([r[0] for r in removed])
-    tri = np.concatenate([r[1] for r in removed])
-    C = np.concatenate([r[2] for r in removed])
     for b in np.unique(local).tolist():
         mine = local == b
         keep = int(n_broken[b]) - int(mine.sum())
