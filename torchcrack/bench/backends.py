@@ -165,17 +165,18 @@ def step_split(lat, op, crack, p, B, window, spread_layers, repeat) -> list[dict
 
 
 def batch_vs_alone(n: int = 40, B: int = 16, C_end: float = 1.3, sample: int = 4, pairs: int = 2,
-                   say=print) -> list[dict]:
+                   say=print, lattice=None) -> list[dict]:
     """Per layer, B layers of the Fig. 7 scene at n in one batch against ``sample`` of them alone.
 
     The layers are :func:`torchcrack.bench.speed.spread_layers`' (tau and Cs spread by +-5 %),
     default settings to C_end; one process, the simulate calls timed by process time (CPU) and
     wall clock, setup included. Pair k runs the batch first for even k, the single layers first
     for odd k. Each row: the pair's per-layer times, their ratios batch / alone, and whether every
-    sampled layer alone equals its batch row bit for bit (series and final u)."""
+    sampled layer alone equals its batch row bit for bit (series and final u). ``lattice``: the
+    scene's lattice at n, if the caller has it already."""
     from . import speed
     p = speed.FULL
-    lat = make_lattice("random", n, p.L, 0.5, 0)
+    lat = lattice if lattice is not None else make_lattice("random", n, p.L, 0.5, 0)
     layers = speed.spread_layers(p, B)
     picks = np.unique(np.linspace(0, B - 1, sample).round().astype(int)).tolist()
     settings = Settings(C_end=C_end)
@@ -222,12 +223,14 @@ def batch_runs(quick: bool, say=print) -> list[dict]:
     plan = BATCH_RUNS_QUICK if quick else BATCH_RUNS_FULL
     rows = []
     for n in plan["ns"]:
-        sites = make_lattice("random", n, speed.FULL.L, 0.5, 0).n_sites
+        lat = make_lattice("random", n, speed.FULL.L, 0.5, 0)
+        sites = lat.n_sites
         auto = chunk.auto_batch(sites)
         B = auto if auto > 1 else 2
         say(f"whole-run batch n = {n} ({sites} sites, auto batch {auto}): batch of {B} against alone, "
             f"to C = {plan['C_end']:g}")
-        for r in batch_vs_alone(n, B, C_end=plan["C_end"], sample=min(B, 4), pairs=plan["pairs"], say=say):
+        for r in batch_vs_alone(n, B, C_end=plan["C_end"], sample=min(B, 4), pairs=plan["pairs"], say=say,
+                                lattice=lat):
             rows.append(dict(r, sites=sites, auto=auto))
     return rows
 

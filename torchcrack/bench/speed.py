@@ -349,9 +349,10 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, whol
     split, factors, whole, batches = _backend_extras(p, states, say, whole_run, quick)
     # issue 10's calm-pass targets against the expert's plain step (where CHOLMOD imports; a small
     # case in the quick mode)
-    calm_rows = [] if not solvers.installed("cholmod") else \
-        calm_pass.calm_vs_plain(ns=(10,), batches=(1, 4), reps=1, steps=200, say=say) if quick else \
-        calm_pass.calm_vs_plain(say=say)
+    calm_rows = []
+    if solvers.installed("cholmod"):
+        small = dict(ns=(10,), batches=(1, 4), reps=1, steps=200) if quick else {}
+        calm_rows = calm_pass.calm_vs_plain(say=say, **small)
     total = time.perf_counter() - t_all
     report.write_csv(out / "speed.csv", rows, COLUMNS)
     report.write_csv(out / "backends.csv", back, list(back[0]))
