@@ -118,6 +118,16 @@ class StrainOperator:
         return Sd.T @ (w[:, None] * Sd) + torch.diag(self.spring[:, 0])
 
 
+def columns(x: torch.Tensor) -> torch.Tensor:
+    """Sites to a solver block: (B, N, 2) -> (2N, B), contiguous."""
+    return x.reshape(x.shape[0], -1).T.contiguous()
+
+
+def sites(X: torch.Tensor) -> torch.Tensor:
+    """A solver block to sites: (2N, B) -> (B, N, 2), a view."""
+    return X.T.reshape(X.shape[1], -1, 2)
+
+
 _scipy_views: dict[int, tuple[weakref.ref, sp.csr_matrix]] = {}
 
 

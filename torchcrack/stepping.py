@@ -26,9 +26,9 @@ from typing import Callable
 import numpy as np
 import torch
 
-from . import breaking, cg, energy, precond, relaxation, rules, slip, solvers
+from . import ahead, breaking, cg, energy, precond, relaxation, rules, slip, solvers
 from .lattice import Lattice
-from .operator import KAPPA, StrainOperator, build
+from .operator import KAPPA, StrainOperator, build, columns, sites
 from .recorder import SERIES_COLUMNS, MemoryRecorder, Recorder, record_removals  # noqa: F401 (re-exported)
 from .state import Layers, State
 from .stiffness import Stiffness
@@ -197,16 +197,6 @@ class Result:
         return self.state.n_broken.cpu().numpy()
 
 
-def _columns(x: torch.Tensor) -> torch.Tensor:
-    """(B, N, 2) -> (2N, B) contiguous."""
-    return x.reshape(x.shape[0], -1).T.contiguous()
-
-
-def _sites(X: torch.Tensor) -> torch.Tensor:
-    """(2N, B) -> (B, N, 2)."""
-    return X.T.reshape(X.shape[1], -1, 2)
-
-
 def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settings = Settings(), *,
              state: State | None = None, recorder: Recorder | None = None,
              progress: Callable[[State], None] | None = None,
@@ -278,6 +268,9 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
     solves = 0
     arange_B = torch.arange(B)
     refreshes_seen = -1             # relax.precond.refreshes when factor_base was last compared
+    # calm steps several at a time (torchcrack.ahead: the same arithmetic), after a direct solve's calm step
+    horizon = ahead.Horizon() if ahead.H_MAX > 0 and settings.linear == "direct" else None
+    width = max(M, 2 * N)
     t0 = time.perf_counter()
 
     while True:
@@ -298,7 +291,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         solves += tr.solves
         failed_now = running & ~tr.converged
         # 4. breaking
-        e1 = energy.e1(op.strain(_columns(tr.u)), C_try, layers.mu)
+        e1 = energy.e1(op.strain(columns(tr.u)), C_try, layers.mu)
         cand = breaking.candidates(e1, st.alive)
         n_cand = cand.sum(-1)
         ok = running & ~failed_now
@@ -380,6 +373,19 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
             refreshes_seen = refreshes
             if not torch.equal(relax.precond.folded, st.factor_base):
                 st = st.set(factor_base=relax.precond.folded.clone())
+        if horizon is not None:
+            calm = accept & tr.kept & (n_cand == 0) & ~st.failed & torch.isfinite(targets[st.next_target])
+            if relax.any_slip:
+                calm &= ~tr.slipping.any(-1)
+            E = torch.nonzero(calm).flatten()
+            if E.numel():
+                h = horizon.steps(len(E), width)
+                got = ahead.run_ahead(relax, st, targets[st.next_target], cap, settings.dt_growth, E, h)
+                horizon.update(h, got.taken)
+                if got.rows is not None:
+                    st = got.state
+                    rec.rows(got.rows)
+                    solves += int(got.taken.sum())
         if progress is not None:
             progress(st)
 
@@ -534,18 +540,18 @@ class _Relaxation:
               check: torch.Tensor):
         """check (B,) bool: the layers that test x0 before a direct solve (CG tests every one)."""
         op, s = self.op, self.settings
-        rhs = op.rhs(C, _columns(W), self.load)
+        rhs = op.rhs(C, columns(W), self.load)
         alive = st.alive
         # bound on first use: a direct solve that tests no guess makes no product with K, and
         # binding a mask after a removal gathers every broken triangle's rows
         matvec = lambda X, cols: self.stiff.bind(alive)(X, cols)
-        return self.choice.linear(matvec, rhs, _columns(x0), precond=self.precond.apply(st.alive),
+        return self.choice.linear(matvec, rhs, columns(x0), precond=self.precond.apply(st.alive),
                                   tol=s.cg_tol, max_iter=s.cg_max_iter, active=active, rule=self.choice.cg_rule,
                                   check=check)
 
     def trial(self, st: State, C: torch.Tensor, dt: torch.Tensor, active: torch.Tensor) -> _Trial:
         sol = self.solve(st, C, st.W, st.U + dt[:, None, None] * st.dUdC, active, st.guess)
-        U, iters, conv, relres = _sites(sol.x), sol.iterations, sol.converged, sol.relres
+        U, iters, conv, relres = sites(sol.x), sol.iterations, sol.converged, sol.relres
         kept = sol.iterations == 0
         solves = int(active.sum())
         W = st.W
@@ -557,7 +563,7 @@ class _Relaxation:
                 if not again.any():
                     break
                 sol = self.solve(st, C, W, U, again, torch.zeros_like(again))   # W moved: U is no guess
-                U = torch.where(again[:, None, None], _sites(sol.x), U)
+                U = torch.where(again[:, None, None], sites(sol.x), U)
                 iters, conv = iters + sol.iterations, conv & sol.converged
                 # a layer's reported residual: its worst solve of the step (columns left
                 # out of this solve come back with relres 0)

@@ -57,6 +57,13 @@ class Stiffness:
         self.mu_values = values.tolist()
         self.K0 = [_torch_csr(assemble(op, m), op.tri_area.dtype) for m in self.mu_values]
 
+    def take(self, rows: torch.Tensor) -> "Stiffness":
+        """The stiffness of the layers ``rows`` (R,) int64, repeats allowed, sharing this one's
+        assembled matrices: column i of its products is layer rows[i]'s."""
+        s = object.__new__(Stiffness)
+        s.op, s.mu, s.group, s.mu_values, s.K0 = self.op, self.mu[rows], self.group[rows], self.mu_values, self.K0
+        return s
+
     def bind(self, alive: torch.Tensor):
         """Return ``matvec(X, cols)`` applying K_b of the layers ``cols`` for this alive mask (B, M).
 

@@ -42,7 +42,7 @@ def main(argv):
                         pr = cProfile.Profile(); pr.enable()
                     w = speed.window(op, speed.spread_layers(pp, B), speed.repeat(st, B), pp)
                     if prof:
-                        pr.disable(); print(f"=== n={n} B={B} {kind}"); pstats.Stats(pr).sort_stats("tottime").print_stats(18)
+                        pr.disable(); print(f"=== n={n} B={B} {kind}"); pstats.Stats(pr).sort_stats("tottime").print_stats(int(os.environ.get("PLINES", "18")))
                     best = min(best, 1e3 * w["wall"] / max(w["solves"], 1))
                 out.append(dict(n=n, B=B, kind=kind, ms=best, solves=w["solves"]))
                 print(json.dumps(out[-1]), flush=True)

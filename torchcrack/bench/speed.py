@@ -120,12 +120,13 @@ def restart(st: State) -> State:
 
 
 def window(op, layers: Layers, st: State, p: Plan, **settings) -> dict:
-    """Continue st for 1 + p.passes passes of the loop (a pass = one trial for every running layer).
+    """Continue st for one pass of the loop, then for p.passes accepted steps per layer (B p.passes layer-steps).
 
-    The first pass (it follows the setup) is not timed; the accepted layer-steps of the next
-    p.passes passes are, from the progress hook of one pass to that of the last. A window
-    in passes, not in C: right after the first break the layers take ~100 short steps per
-    0.01 of C (one removal per step), so a window in C would cost ~B x 100 steps.
+    The first pass (it follows the setup) is not timed; the accepted layer-steps after it are,
+    from the progress hook of that pass to that of the pass that completes B p.passes of them.
+    A window in steps, not in C: right after the first break the layers take ~100 short steps
+    per 0.01 of C (one removal per step), so a window in C would cost ~B x 100 steps. (Not in
+    passes either: a pass takes up to :data:`torchcrack.ahead.H_MAX` calm steps of a layer.)
     Solves = accepted + rejected trials (slip_iters = 0).
     """
     rec = MemoryRecorder()
@@ -136,7 +137,7 @@ def window(op, layers: Layers, st: State, p: Plan, **settings) -> dict:
         if mark["count"] == 0:
             mark.update(t0=time.perf_counter(), first=now, row0=rec.n_rows)
         mark.update(count=mark["count"] + 1, t1=time.perf_counter(), last=now)
-        if mark["count"] > p.passes:
+        if rec.n_rows - mark["row0"] >= p.passes * layers.batch:
             raise _Stop
 
     try:

@@ -1,0 +1,197 @@
+"""Calm steps taken several at a time, with the loop's own arithmetic.
+
+In a calm stretch of a layer (its extrapolated U passes the solve's test, no site slips, no
+triangle reaches the threshold) a pass of :func:`torchcrack.stepping.simulate` computes, for
+that layer: C + dt, the extrapolated U and its test (one product with K), the slip test, the
+relaxation of u and w, e1 from u, the candidates and the step's energy. Only C, dt, U, its slope,
+u and w chain one step to the next; everything else is per step and per column. So
+:func:`run_ahead` takes up to ``h`` steps of the layers that have just made a calm step: the
+chained quantities step by step (a few elementwise operations each), everything else once for
+all h steps, as the h x e columns of one block.
+
+Each operation is the loop's, on the same operands: elementwise operations, products with sparse
+matrices (scipy's kernel sums every column in the same order whatever the block,
+:func:`torchcrack.operator.spmm`) and the batch-invariant sums (:mod:`torchcrack.reduction`)
+give a column the same bits in any block. So the steps it accepts are bit for bit the steps the
+loop would have taken, and a layer's leading calm steps are accepted up to its first step that
+is not calm, which the loop then takes as it always does (``tests/test_ahead.py`` compares whole
+runs with and without it).
+
+The work of steps past a layer's first non-calm one is lost, so the stepper starts ``h`` small
+and doubles it while every layer takes all of its steps (:class:`Horizon`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import math
+
+import numpy as np
+import torch
+
+from . import breaking, energy, relaxation
+from .cg import colnorm
+from .operator import K2, KAPPA, columns
+from .state import State
+
+H_MIN, H_MAX = 2, 64       # steps per call
+BLOCK_ENTRIES = 1 << 20    # at most this many entries (h e max(M, 2N)) in one stacked array
+
+
+@dataclass
+class Horizon:
+    """Steps per call of :func:`run_ahead`: doubled after a call in which every layer took all of
+    them (a long calm stretch), halved after one that some layer left early."""
+
+    h: int = H_MIN
+
+    def steps(self, layers: int, width: int) -> int:
+        """This call's h for ``layers`` layers of ``width`` = max(M, 2N) entries per column."""
+        return max(1, min(self.h, BLOCK_ENTRIES // max(layers * width, 1)))
+
+    def update(self, h: int, taken: torch.Tensor) -> None:
+        self.h = min(2 * h, H_MAX) if bool((taken == h).all()) else max(H_MIN, h // 2)
+
+
+@dataclass(frozen=True)
+class Ahead:
+    """What :func:`run_ahead` accepted.
+
+    Attributes:
+        taken: (e,) int64, the steps each layer of E took (0 where its first was not calm).
+        state: the state after them (every layer; the others as they were).
+        rows: the series rows of those steps (SERIES_COLUMNS, numpy, step-major), None if none.
+    """
+
+    taken: torch.Tensor
+    state: State
+    rows: dict | None
+def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth: float,
+              E: torch.Tensor, h: int) -> Ahead:
+    """Take up to h calm steps of the layers E (e,) int64 from st, as the loop would.
+
+    Args:
+        relax: the run's :class:`torchcrack.stepping._Relaxation` (operator, parameters, settings,
+            stiffness and shrink load).
+        st: the state after an accepted calm step of every layer in E (its guess kept, nothing
+            slipped, no candidate, nothing removed), solved directly (``run.solve = "direct"``).
+        target: (B,) the next C target of each layer; a step may not reach it (the loop cuts it).
+        cap: (B,) largest dt; growth: dt's factor after an accepted step.
+        h: steps to try.
+    Returns:
+        :class:`Ahead`.
+    """
+    op, lay, s = relax.op, relax.layers, relax.settings
+    e, N = len(E), st.U.shape[1]
+    C, dt, tgt, capE = st.C[E], st.dt[E], target[E], cap[E]
+    U, dU, u, w, W = st.U[E], st.dUdC[E], st.u[E], st.w[E], st.W[E]
+    # the chained quantities, step by step (C and dt first: the relaxation factor of all steps at once)
+    Cj, dtj, dt_state, fits = [], [], [], []
+    for _ in range(h):
+        C_try = C + dt
+        dt_try = C_try - C
+        fits.append((C_try < tgt) & (dt_try > 0))
+        Cj.append(C_try)
+        dtj.append(dt_try)
+        dt = torch.minimum(dt * growth, capE)
+        dt_state.append(dt)
+        C = C_try
+    dts = torch.stack(dtj)                                                          # (h, e)
+    tau = lay.tau[E].expand(h, e)
+    phi = relaxation.factor(dts, tau, relax.choice.integrator)
+    if relax.exact is not None:
+        phi = torch.where(relax.exact[E], relaxation.factor(dts, tau, "exact"), phi)
+    ones = phi == 1
+    any_one = bool(ones.any())
+    # the chain in the solver's column layout (2N, e), step j written into slice j of an (h, 2N, e)
+    # buffer (elementwise operations round the same in any layout); the products then take the
+    # (2N, h e) block of columns, one copy per quantity
+    Uc, dUc, uc, wc, Wc = (columns(x) for x in (U, dU, u, w, W))
+    XU, XdU, Xu, Xw = (torch.empty(h, 2 * N, e, dtype=U.dtype) for _ in range(4))
+    for j in range(h):
+        d, p = dts[j], phi[j]
+        x0 = torch.add(Uc, d * dUc, out=XU[j])
+        dUc = torch.div(x0 - Uc, d, out=XdU[j])
+        uc = torch.add(uc, p * (x0 - uc), out=Xu[j])          # relaxation.relax, by columns
+        if any_one:
+            uc = torch.where(ones[j], x0, uc, out=Xu[j])
+        if relax.any_slip:
+            wc = torch.add(wc, p * (Wc - wc), out=Xw[j])
+            if any_one:
+                wc = torch.where(ones[j], Wc, wc, out=Xw[j])
+        else:
+            Xw[j] = wc
+        Uc = x0
+    hE = h * e
+    block = lambda X: X.permute(1, 0, 2).reshape(2 * N, hE)     # (h, 2N, e) -> (2N, h e), column j e + i
+    # everything else once, over the h e columns (column j e + i: layer E[i] at its step j + 1)
+    rows = E.repeat(h)
+    Cst = torch.stack(Cj).reshape(-1)
+    b = (op.spring * Wc)[:, None, :] - Cst.reshape(1, h, e) * relax.load[:, E][:, None, :]   # op.rhs
+    b = b.reshape(2 * N, hE)
+    alive = st.alive[E]
+    everything = torch.arange(hE)
+    r = b - relax.stiff.take(rows).bind(alive.repeat(h, 1))(block(XU), everything)
+    calm = torch.stack(fits).reshape(-1)
+    calm &= _surely_kept(r, b, s.cg_tol) if s.cg_rule == "rhs" else _kept(r, b, s.cg_tol, relax.choice.cg_rule)
+    if relax.any_slip:
+        calm &= _surely_still(XU - Wc, lay.Cs[rows])
+    e1 = energy.e1(op.strain(block(Xu)), Cst, lay.mu[rows])                                    # (h e, M)
+    calm &= ~breaking.candidates(e1.reshape(h, e, -1), alive).any(-1).reshape(-1)
+    # a layer's steps up to its first that is not calm
+    taken = torch.cumprod(calm.reshape(h, e).to(torch.int64), dim=0).sum(0)        # (e,)
+    moved = taken > 0
+    if not bool(moved.any()):
+        return Ahead(taken=taken, state=st, rows=None)
+    A, j_last = E[moved], taken[moved] - 1
+    last = j_last * e + torch.nonzero(moved).flatten()
+    i_moved = torch.nonzero(moved).flatten()
+    at_last = lambda X: X[j_last, :, i_moved][:, :, None]      # (A, 2N, 1) of an (h, 2N, e) buffer
+    as_sites = lambda X: at_last(X).reshape(len(A), N, 2)
+    pick = lambda new, old: old.index_copy(0, A, new)
+    new = st.set(C=pick(Cst[last], st.C), U=pick(as_sites(XU), st.U), u=pick(as_sites(Xu), st.u),
+                 w=pick(as_sites(Xw), st.w), dUdC=pick(as_sites(XdU), st.dUdC), e1=pick(e1[last], st.e1),
+                 dt=pick(torch.stack(dt_state).reshape(-1)[last], st.dt),
+                 steps=st.steps.index_add(0, A, taken[moved]))
+    keep = torch.nonzero((torch.arange(h)[:, None] < taken[None, :]).reshape(-1)).flatten()
+    stacked_alive = alive.expand(h, e, -1).reshape(hE, -1)
+    # sites of column j e + i: (h, 2N, e) -> (h, e, N, 2) -> (h e, N, 2)
+    as_rows = lambda X: X.permute(0, 2, 1).reshape(hE, N, 2)
+    energies = energy.total(op, e1, stacked_alive, as_rows(Xu), as_rows(Xw))
+    whole = len(keep) == hE
+    at = (lambda x: x) if whole else (lambda x: x[keep])
+    energies = at(energies)
+    step = (st.steps[E][None, :] + torch.arange(1, h + 1)[:, None]).reshape(-1)
+    zeros = np.zeros(len(keep), dtype=np.int64)
+    table = {"member": at(rows).numpy(), "step": at(step).numpy(), "C": at(Cst).numpy(),
+             "dt": at(dts.reshape(-1)).numpy(), "energy": energies.numpy(),
+             "n_broken": at(st.n_broken[rows]).numpy(), "n_slip": zeros, "cg_iters": zeros, "rejected": zeros}
+    return Ahead(taken=taken, state=new, rows=table)
+
+
+MARGIN = 1e-9   # relative: far above the rounding by which two orders of a sum, or two roundings of a norm, differ
+
+
+def _surely_kept(r: torch.Tensor, b: torch.Tensor, tol: float) -> torch.Tensor:
+    """(k,) bool: columns whose guess :func:`torchcrack.cg.direct` surely keeps under the rule "rhs"
+    (|r| <= tol |b| by its batch-invariant norms): |r|^2 <= tol^2 |b|^2 (1 - MARGIN) by plain sums
+    down the columns, which differ from those norms by far less than MARGIN. A column this cannot
+    decide is left to the loop, which decides it exactly. r, b: (2N, k)."""
+    bb = (b * b).sum(0)
+    return ((r * r).sum(0) <= tol * tol * bb * (1 - MARGIN)) & (bb > 0) & torch.isfinite(bb)
+
+
+def _kept(r, b, tol, rule) -> torch.Tensor:
+    """(k,) bool: the direct solve's own test (any rule), with its norms."""
+    bnorm = colnorm(b)
+    return (colnorm(r) <= tol * rule(bnorm, r)) & (bnorm > 0) & torch.isfinite(bnorm)
+
+
+def _surely_still(d: torch.Tensor, Cs: torch.Tensor) -> torch.Tensor:
+    """(h e,) bool: columns none of whose sites :func:`torchcrack.slip.project` moves, surely: |d|^2 < limit^2
+    (1 - MARGIN) per site, d = U - W (h, 2N, e), Cs (h e,); project tests |((U - W) k2 V) / (k2 V)| >= limit,
+    within a few roundings of |d|. A column this cannot decide is left to the loop."""
+    d2 = d * d
+    q = d2[:, 0::2] + d2[:, 1::2]                                                   # (h, N, e)
+    limit = (Cs * math.sqrt(KAPPA / K2)).reshape(q.shape[0], 1, q.shape[2])
+    return (q < limit * limit * (1 - MARGIN)).all(1).reshape(-1)
