@@ -155,7 +155,11 @@ def test_interrupted_run_leaves_an_incomplete_dataset(tmp_path):
     man = json.loads((tmp_path / "cut" / "manifest.json").read_text())
     assert man["status"] == "interrupted" and man["dataset"]["status"] == "incomplete"   # resumable (issue 9)
     df = data.load(root)
-    assert len(df) == 2 and (df["snapshot"] == 0).all()               # the C = 1.2 snapshots only
+    # some of the 4 samples, each member's a prefix of its snapshots (the layers do not keep pace:
+    # one in a calm stretch takes up to ahead.H_MAX steps per pass, so the mean C says little of each)
+    assert 1 <= len(df) < 4
+    for _, shots in df.groupby("member")["snapshot"]:
+        assert sorted(shots) == list(range(len(shots)))
     assert all((root / f).is_file() for f in df["file_name"])
     assert "Status: **incomplete**" in (root / "README.md").read_text()
     assert set(df["status"]) == {"not finished"}

@@ -38,7 +38,7 @@ def _cli(*args, fault: str | None = None, **kw):
     for b in ("superlu", "cholespy", "cholmod")])
 @pytest.mark.parametrize("solve", ["direct", "cg"])
 def test_simulate_stopped_and_continued_is_the_same_run(solver, solve):
-    """Cut at arbitrary passes (mid-crack, after a refactor) and continued: equal field by field.
+    """Cut at arbitrary steps (mid-crack, after a refactor) and continued: equal field by field.
 
     Per backend: the Woodbury ones (superlu, cholespy) refactor, CHOLMOD replays its rank-3
     downdates and never refactors. The control: the same cut with the removal history wiped
@@ -52,8 +52,8 @@ def test_simulate_stopped_and_continued_is_the_same_run(solver, solve):
     assert (whole.state.factor_base > 0).any() == (solver != "cholmod")
     from torchcrack import stepping
     for cut, replay in ((240, True), (300, True), (300, False)):
-        n = [0]
-        part = tc.simulate(lat, layers, s, stop=lambda st: (n.__setitem__(0, n[0] + 1), n[0] > cut)[1])
+        # before the pass after a layer's cut-th step (a pass may take many calm steps: torchcrack.ahead)
+        part = tc.simulate(lat, layers, s, stop=lambda st: bool((st.steps > cut).any()))
         assert "incomplete" in part.status and (part.state.n_broken > 0).any()
         if replay:                  # as in a fresh process: rebuilt from the removal history
             stepping._last.clear()

@@ -216,8 +216,11 @@ def test_direct_solve_tests_the_guess_only_where_it_can_pass(lat, monkeypatch):
     solves at once. Recorded per solve on two cracking layers (one slipping, one sticky, whose
     guesses pass until a removal): the products with K are the tested guesses, every kept guess
     was a tested one, no trial after a removal tests but on the periodic recheck, and few trials
-    that did not keep their guess tested it. With GUESS_EVERY = 1 every trial tests."""
-    from torchcrack import cg, stepping, stiffness
+    that did not keep their guess tested it. With GUESS_EVERY = 1 every trial tests. (The loop's
+    own trials: the calm steps that torchcrack.ahead takes several at a time test their guesses
+    outside cg.direct, tests/test_ahead.py.)"""
+    from torchcrack import ahead, cg, stepping, stiffness
+    monkeypatch.setattr(ahead, "H_MAX", 0)
     calls, seen = [], []
     bind = stiffness.Stiffness.bind
 

@@ -154,8 +154,8 @@ def step_split(lat, op, crack, p, B, window, spread_layers, repeat) -> list[dict
         clock = dict(solve=0.0, product=0.0)
         with _timed(clock):
             w = window(op, spread_layers(p, B), repeat(crack, B), p, solver=s)
-        # the window's first pass is untimed; its share of the clocks is one pass in 1 + passes
-        share = p.passes / (p.passes + 1)
+        # the window's first pass is untimed; its share of the clocks is one pass in 1 + timed passes
+        share = w["passes"] / (w["passes"] + 1)
         trials = max(w["solves"], 1)
         solve, prod = 1e3 * clock["solve"] * share / trials, 1e3 * clock["product"] * share / trials
         total = 1e3 * w["wall"] / trials

@@ -4,9 +4,10 @@ The plain step is the expert's (:mod:`torchcrack.bench.expert`: numpy around one
 one solve per step) on the same lattice and layer, timed as the difference of two runs (to
 ``speed.CALM_C`` and ``steps`` steps of dt_max = 0.001 further), so that its setup and
 factorization drop out; the median of ``reps`` such differences (a best-of of a difference is
-biased low). torchcrack's side is the speed bench's calm window (``steps`` passes from
-``speed.CALM_C``; nothing slips or breaks, a pass tests the extrapolated guess with one product
-with K), best of ``reps``, per layer-trial. Needs scikit-sparse (the expert's factor).
+biased low). torchcrack's side is the speed bench's calm window (``steps`` steps per layer from
+``speed.CALM_C``; nothing slips or breaks, each step tests the extrapolated guess with one product
+with K, and most steps are taken several at a time by :mod:`torchcrack.ahead`), best of ``reps``,
+per layer-trial. Needs scikit-sparse (the expert's factor).
 Targets: n = 10, B = 1 within 1.5x the plain step; n = 40, B = 16 at most 0.5x per layer.
 """
 from __future__ import annotations

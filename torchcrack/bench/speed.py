@@ -3,8 +3,8 @@
 Scene: Fig. 7's (L = 10 sqrt(2), mu = 1, tau = 0.01, Cs = 0.5, seed 0) at several n.
 Per n, one layer is advanced to just before its first break (coarse steps to C = 0.85,
 where nothing breaks, then default steps until the pass before the first removal); each
-measurement window continues that state for a fixed number of passes of the loop with the
-default settings, so it contains the first cracks (the expensive phase: a removal in most
+measurement window continues that state for a fixed number of accepted steps per layer with
+the default settings, so it contains the first cracks (the expensive phase: a removal in most
 steps, rejected trials, factor updates).
 
 Methods per (n, B), per layer and accepted step (rejected trials included in the cost):
@@ -62,7 +62,7 @@ class Plan:
 
     ns: tuple[int, ...]
     batches: tuple[int, ...]
-    passes: int              # timed passes of the loop per window (one trial per layer each)
+    passes: int              # timed accepted steps per layer of a window (B x passes layer-steps)
     replay_steps: int        # accepted steps of the scipy replays
     shortcut_n: int          # n of the shortcut rows
     L: float = 10 * math.sqrt(2)
@@ -147,7 +147,7 @@ def window(op, layers: Layers, st: State, p: Plan, **settings) -> dict:
     rows = rec.arrivals(mark["row0"])
     steps = len(rows["member"])
     rejected = int(rows["rejected"].sum())
-    return dict(wall=mark["t1"] - mark["t0"], steps=steps, solves=steps + rejected,
+    return dict(wall=mark["t1"] - mark["t0"], steps=steps, solves=steps + rejected, passes=mark["count"] - 1,
                 iters=float(rows["cg_iters"].sum()),
                 breaks=int((mark["last"].n_broken - mark["first"].n_broken).sum()),
                 rejected=rejected, C0=float(mark["first"].C.min()), C1=float(mark["last"].C.max()))
@@ -438,7 +438,8 @@ def _calm_markdown(calm_rows: list[dict]) -> str:
     if not calm_rows:
         return ""
     lines = ["", "## Calm pass against a plain step (issue 10)", "",
-             "torchcrack's calm window (passes from C = 0.05, nothing slips or breaks; the best of the repeats, "
+             "torchcrack's calm window (steps from C = 0.05, nothing slips or breaks, most of them taken ahead by "
+             "`torchcrack.ahead`; the best of the repeats, "
              "wall ms per layer-trial) against the expert's plain numpy + CHOLMOD step on the same lattice (one "
              "solve per step; the median of the repeats' differences of two runs), alternating "
              "(`torchcrack.bench.calm`; 3 repeats in the full mode, 1 in the quick one).", ""]
@@ -467,8 +468,8 @@ def _markdown(p: Plan, rows, traffic, bandwidth, total, quick, whole: list[dict]
     lines = [f"# Speed per accepted layer-step{' (quick)' if quick else ''}", "",
              f"Machine: {report.machine()}.", f"Whole benchmark: {total:.0f} s.", "",
              f"Scene: Fig. 7 (L = {p.L:.6g}, mu = {p.mu}, tau = {p.tau}, Cs = {p.Cs}, seed 0), default Settings "
-             f"(cg_tol {p.cg_tol:g}, factor preconditioner, float64). Each window is {p.passes} passes of the loop "
-             f"(one trial per layer each; a first, untimed pass before) from the pass before the layer's first break, "
+             f"(cg_tol {p.cg_tol:g}, factor preconditioner, float64). Each window is {p.passes} accepted steps per layer "
+             f"(B x {p.passes} layer-steps; a first, untimed pass of the loop before) from the pass before the layer's first break, "
              f"so it contains the first cracks (a removal in most steps). Batched layers have tau and Cs "
              f"spread by +-{SPREAD * 50:.0f} % to desynchronize. 'one at a time' runs up to {SAMPLE} of the batch's "
              f"layers (evenly spread), each alone. scipy rows replay layer 0's first {p.replay_steps} accepted "
