@@ -111,7 +111,10 @@ class MemoryRecorder:
         return {k: v[order] for k, v in cat.items()}
 
     def removal_table(self) -> dict[str, np.ndarray]:
-        """Every removal in order: member (R,), triangle (R,), C (R,)."""
+        """Every removal in the order the passes made them: member (R,), triangle (R,), C (R,).
+
+        Each member's in its own order; across members, the passes' (a layer in a calm stretch
+        takes many steps in one pass, :mod:`torchcrack.ahead`, so the members do not keep pace)."""
         if not len(self._removed):
             return {"member": np.zeros(0, int), "triangle": np.zeros(0, int), "C": np.zeros(0)}
         return self._removed.table()
