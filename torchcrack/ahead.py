@@ -31,11 +31,13 @@ import torch
 
 from . import breaking, energy, relaxation
 from .cg import colnorm
+from .reduction import rowsum
 from .operator import K2, KAPPA, columns
 from .state import State
 
 H_MIN, H_MAX = 2, 64       # steps per call
 BLOCK_ENTRIES = 1 << 20    # at most this many entries (h e max(M, 2N)) in one stacked array
+WIDE_FROM = 8              # from this many layers the chain writes the products' block directly
 
 
 @dataclass
@@ -66,6 +68,8 @@ class Ahead:
     taken: torch.Tensor
     state: State
     rows: dict | None
+
+
 def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth: float,
               E: torch.Tensor, h: int) -> Ahead:
     """Take up to h calm steps of the layers E (e,) int64 from st, as the loop would.
@@ -85,54 +89,62 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
     e, N = len(E), st.U.shape[1]
     C, dt, tgt, capE = st.C[E], st.dt[E], target[E], cap[E]
     U, dU, u, w, W = st.U[E], st.dUdC[E], st.u[E], st.w[E], st.W[E]
-    # the chained quantities, step by step (C and dt first: the relaxation factor of all steps at once)
-    Cj, dtj, dt_state, fits = [], [], [], []
-    for _ in range(h):
-        C_try = C + dt
-        dt_try = C_try - C
-        fits.append((C_try < tgt) & (dt_try > 0))
-        Cj.append(C_try)
-        dtj.append(dt_try)
-        dt = torch.minimum(dt * growth, capE)
-        dt_state.append(dt)
-        C = C_try
-    dts = torch.stack(dtj)                                                          # (h, e)
+    # the chain, step by step, in numpy: the same IEEE operations on the same operands as the loop's
+    # torch ones (an elementwise +, -, * or / rounds alike in either), at a fraction of the call cost
+    Cn, dtn, tgtn, capn = (x.numpy() for x in (C, dt, tgt, capE))
+    Cj, dtj, dt_state = (np.empty((h, e), dtype=Cn.dtype) for _ in range(3))
+    fits = np.empty((h, e), dtype=bool)
+    for j in range(h):
+        np.add(Cn, dtn, out=Cj[j])
+        np.subtract(Cj[j], Cn, out=dtj[j])
+        fits[j] = (Cj[j] < tgtn) & (dtj[j] > 0)
+        dtn = np.minimum(dtn * growth, capn, out=dt_state[j])
+        Cn = Cj[j]
+    dts = torch.from_numpy(dtj)                                                     # (h, e)
     tau = lay.tau[E].expand(h, e)
     phi = relaxation.factor(dts, tau, relax.choice.integrator)
     if relax.exact is not None:
         phi = torch.where(relax.exact[E], relaxation.factor(dts, tau, "exact"), phi)
-    ones = phi == 1
-    any_one = bool(ones.any())
-    # the chain in the solver's column layout (2N, e), step j written into slice j of an (h, 2N, e)
-    # buffer (elementwise operations round the same in any layout); the products then take the
-    # (2N, h e) block of columns, one copy per quantity
-    Uc, dUc, uc, wc, Wc = (columns(x) for x in (U, dU, u, w, W))
-    XU, XdU, Xu, Xw = (torch.empty(h, 2 * N, e, dtype=U.dtype) for _ in range(4))
+    ones = (phi == 1).numpy()
+    any_one, phi = bool(ones.any()), phi.numpy()
+    # U, its slope, u and w in the solver's column layout (2N, e), step j into slice j of a buffer
+    # (elementwise operations round the same in any layout); the products take the (2N, h e) block
+    # of columns. With many layers the buffer is that block, (2N, h, e) (each row of a step is e
+    # contiguous values); with few, (h, 2N, e) (each step contiguous) and the block a copy.
+    Uc, dUc, uc, wc, Wc = (columns(x).numpy() for x in (U, dU, u, w, W))
+    wide = e >= WIDE_FROM
+    XU, XdU, Xu, Xw = (torch.empty((2 * N, h, e) if wide else (h, 2 * N, e), dtype=U.dtype) for _ in range(4))
+    nU, ndU, nu, nw = (x.numpy() for x in (XU, XdU, Xu, Xw))
+    if wide:               # steps first, as views: (h, 2N, e)
+        XU, XdU, Xu, Xw = (x.permute(1, 0, 2) for x in (XU, XdU, Xu, Xw))
+        nU, ndU, nu, nw = (x.transpose(1, 0, 2) for x in (nU, ndU, nu, nw))
+    tmp = np.empty_like(Uc)
     for j in range(h):
-        d, p = dts[j], phi[j]
-        x0 = torch.add(Uc, d * dUc, out=XU[j])
-        dUc = torch.div(x0 - Uc, d, out=XdU[j])
-        uc = torch.add(uc, p * (x0 - uc), out=Xu[j])          # relaxation.relax, by columns
+        d, p = dtj[j], phi[j]
+        x0 = np.add(Uc, np.multiply(d, dUc, out=tmp), out=nU[j])                   # U + dt dU/dC
+        dUc = np.divide(np.subtract(x0, Uc, out=tmp), d, out=ndU[j])               # (U' - U) / dt
+        uc = np.add(uc, np.multiply(p, np.subtract(x0, uc, out=tmp), out=tmp), out=nu[j])   # relaxation.relax
         if any_one:
-            uc = torch.where(ones[j], x0, uc, out=Xu[j])
+            np.copyto(uc, x0, where=ones[j])
         if relax.any_slip:
-            wc = torch.add(wc, p * (Wc - wc), out=Xw[j])
+            wc = np.add(wc, np.multiply(p, np.subtract(Wc, wc, out=tmp), out=tmp), out=nw[j])
             if any_one:
-                wc = torch.where(ones[j], Wc, wc, out=Xw[j])
+                np.copyto(wc, Wc, where=ones[j])
         else:
-            Xw[j] = wc
+            nw[j] = wc
         Uc = x0
+    Cj, dt_state, fits, Wc = torch.from_numpy(Cj), torch.from_numpy(dt_state), torch.from_numpy(fits), torch.from_numpy(Wc)
     hE = h * e
-    block = lambda X: X.permute(1, 0, 2).reshape(2 * N, hE)     # (h, 2N, e) -> (2N, h e), column j e + i
+    block = lambda X: X.permute(1, 0, 2).reshape(2 * N, hE)     # (h, 2N, e) -> (2N, h e), column j e + i (a view if wide)
     # everything else once, over the h e columns (column j e + i: layer E[i] at its step j + 1)
     rows = E.repeat(h)
-    Cst = torch.stack(Cj).reshape(-1)
+    Cst = Cj.reshape(-1)
     b = (op.spring * Wc)[:, None, :] - Cst.reshape(1, h, e) * relax.load[:, E][:, None, :]   # op.rhs
     b = b.reshape(2 * N, hE)
     alive = st.alive[E]
     everything = torch.arange(hE)
     r = b - relax.stiff.take(rows).bind(alive.repeat(h, 1))(block(XU), everything)
-    calm = torch.stack(fits).reshape(-1)
+    calm = fits.reshape(-1).clone()
     calm &= _surely_kept(r, b, s.cg_tol) if s.cg_rule == "rhs" else _kept(r, b, s.cg_tol, relax.choice.cg_rule)
     if relax.any_slip:
         calm &= _surely_still(XU - Wc, lay.Cs[rows])
@@ -151,13 +163,10 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
     pick = lambda new, old: old.index_copy(0, A, new)
     new = st.set(C=pick(Cst[last], st.C), U=pick(as_sites(XU), st.U), u=pick(as_sites(Xu), st.u),
                  w=pick(as_sites(Xw), st.w), dUdC=pick(as_sites(XdU), st.dUdC), e1=pick(e1[last], st.e1),
-                 dt=pick(torch.stack(dt_state).reshape(-1)[last], st.dt),
+                 dt=pick(dt_state.reshape(-1)[last], st.dt),
                  steps=st.steps.index_add(0, A, taken[moved]))
     keep = torch.nonzero((torch.arange(h)[:, None] < taken[None, :]).reshape(-1)).flatten()
-    stacked_alive = alive.expand(h, e, -1).reshape(hE, -1)
-    # sites of column j e + i: (h, 2N, e) -> (h, e, N, 2) -> (h e, N, 2)
-    as_rows = lambda X: X.permute(0, 2, 1).reshape(hE, N, 2)
-    energies = energy.total(op, e1, stacked_alive, as_rows(Xu), as_rows(Xw))
+    energies = _energies(op, e1, alive, Xu, Xw)
     whole = len(keep) == hE
     at = (lambda x: x) if whole else (lambda x: x[keep])
     energies = at(energies)
@@ -167,6 +176,19 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
              "dt": at(dts.reshape(-1)).numpy(), "energy": energies.numpy(),
              "n_broken": at(st.n_broken[rows]).numpy(), "n_slip": zeros, "cg_iters": zeros, "rejected": zeros}
     return Ahead(taken=taken, state=new, rows=table)
+
+
+def _energies(op, e1: torch.Tensor, alive: torch.Tensor, u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """:func:`torchcrack.energy.total` of every column: e1 (h e, M), alive (e, M), u, w (h, 2N, e) -> (h e,).
+
+    The same operations on the same operands; the bottom term is formed in the column layout and
+    only its per-site values (half the entries of u) are laid out in rows for the row sums."""
+    h, _, e = u.shape
+    top = rowsum(e1 * alive.expand(h, e, -1).reshape(h * e, -1) * op.tri_area)
+    d = u - w
+    d2 = d * d
+    e2 = 0.5 * K2 * (d2[:, 0::2] + d2[:, 1::2])                                     # energy.e2: (h, N, e)
+    return top + rowsum((e2 * op.site_area[:, None]).permute(0, 2, 1).reshape(h * e, -1))
 
 
 MARGIN = 1e-9   # relative: far above the rounding by which two orders of a sum, or two roundings of a norm, differ
