@@ -128,5 +128,7 @@ def test_horizon_grows_in_calm_and_shrinks_where_a_layer_leaves_it():
     assert hz.steps(2, 100) == ahead.H_MAX
     hz.update(ahead.H_MAX, torch.tensor([ahead.H_MAX, 3]))
     assert hz.steps(2, 100) == ahead.H_MAX // 2
-    # a block of h columns of this width stays within BLOCK_ENTRIES
-    assert hz.steps(16, ahead.BLOCK_ENTRIES // 40) * 16 * (ahead.BLOCK_ENTRIES // 40) <= ahead.BLOCK_ENTRIES
+    # a block of h columns of this width stays within BLOCK_ENTRIES; none runs ahead above MAX_WIDTH
+    width = ahead.MAX_WIDTH // 16
+    assert 1 <= hz.steps(16, width) and hz.steps(16, width) * 16 * width <= ahead.BLOCK_ENTRIES
+    assert hz.steps(16, width + 1) == 0

@@ -36,7 +36,11 @@ from .operator import K2, KAPPA, columns
 from .state import State
 
 H_MIN, H_MAX = 2, 64       # steps per call
-BLOCK_ENTRIES = 1 << 20    # at most this many entries (h e max(M, 2N)) in one stacked array
+BLOCK_ENTRIES = 1 << 19    # at most this many entries (h e max(M, 2N)) in one stacked array (4 MB)
+# layers x max(M, 2N) above which nobody runs ahead: there a pass is memory-bound work that running
+# ahead does not remove, only its fixed cost, small beside it (measured: docs/performance.md,
+# "Calm steps taken ahead": n = 40 with 16 layers, 60,000, no faster; n = 100 with 16, slower)
+MAX_WIDTH = 1 << 15
 WIDE_FROM = 8              # from this many layers the chain writes the products' block directly
 
 
@@ -48,7 +52,10 @@ class Horizon:
     h: int = H_MIN
 
     def steps(self, layers: int, width: int) -> int:
-        """This call's h for ``layers`` layers of ``width`` = max(M, 2N) entries per column."""
+        """This call's h for ``layers`` layers of ``width`` = max(M, 2N) entries per column; 0: do not
+        run ahead (more than MAX_WIDTH entries per step)."""
+        if layers * width > MAX_WIDTH:
+            return 0
         return max(1, min(self.h, BLOCK_ENTRIES // max(layers * width, 1)))
 
     def update(self, h: int, taken: torch.Tensor) -> None:

@@ -269,8 +269,9 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
     arange_B = torch.arange(B)
     refreshes_seen = -1             # relax.precond.refreshes when factor_base was last compared
     # calm steps several at a time (torchcrack.ahead: the same arithmetic), after a direct solve's calm step
-    horizon = ahead.Horizon() if ahead.H_MAX > 0 and settings.linear == "direct" else None
     width = max(M, 2 * N)
+    horizon = ahead.Horizon() if ahead.H_MAX > 0 and settings.linear == "direct" and width <= ahead.MAX_WIDTH \
+        else None
     t0 = time.perf_counter()
 
     while True:
@@ -373,13 +374,14 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
             refreshes_seen = refreshes
             if not torch.equal(relax.precond.folded, st.factor_base):
                 st = st.set(factor_base=relax.precond.folded.clone())
-        if horizon is not None:
-            calm = accept & tr.kept & (n_cand == 0) & ~st.failed & torch.isfinite(targets[st.next_target])
+        calm = accept & tr.kept if horizon is not None else None
+        if calm is not None and bool(calm.any()):      # a layer kept its guess: the rest of the test
+            calm &= (n_cand == 0) & ~st.failed & torch.isfinite(targets[st.next_target])
             if relax.any_slip:
                 calm &= ~tr.slipping.any(-1)
             E = torch.nonzero(calm).flatten()
-            if E.numel():
-                h = horizon.steps(len(E), width)
+            h = horizon.steps(len(E), width) if E.numel() else 0
+            if h:
                 got = ahead.run_ahead(relax, st, targets[st.next_target], cap, settings.dt_growth, E, h)
                 horizon.update(h, got.taken)
                 if got.rows is not None:
