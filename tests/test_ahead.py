@@ -132,3 +132,6 @@ def test_horizon_grows_in_calm_and_shrinks_where_a_layer_leaves_it():
     width = ahead.MAX_WIDTH // 16
     assert 1 <= hz.steps(16, width) and hz.steps(16, width) * 16 * width <= ahead.BLOCK_ENTRIES
     assert hz.steps(16, width + 1) == 0
+    # the first h: a block of at most START_ENTRIES entries, within [H_MIN, H_MAX]
+    assert ahead.Horizon.start(240).h * 240 <= ahead.START_ENTRIES < 2 * ahead.Horizon.start(240).h * 240
+    assert ahead.Horizon.start(10 ** 6).h == ahead.H_MIN and ahead.Horizon.start(1).h == ahead.H_MAX

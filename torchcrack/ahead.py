@@ -35,7 +35,8 @@ from .reduction import rowsum
 from .operator import K2, KAPPA, columns
 from .state import State
 
-H_MIN, H_MAX = 2, 64       # steps per call
+H_MIN, H_MAX = 2, 256      # steps per call
+START_ENTRIES = 1 << 14    # the first call's h: as many steps as this many entries hold (a cheap miss)
 BLOCK_ENTRIES = 1 << 19    # at most this many entries (h e max(M, 2N)) in one stacked array (4 MB)
 # layers x max(M, 2N) above which nobody runs ahead: there a pass is memory-bound work that running
 # ahead does not remove, only its fixed cost, small beside it (measured: docs/performance.md,
@@ -50,6 +51,13 @@ class Horizon:
     them (a long calm stretch), halved after one that some layer left early."""
 
     h: int = H_MIN
+
+    @staticmethod
+    def start(entries: int) -> "Horizon":
+        """The horizon of a run of ``entries`` = B max(M, 2N) entries per step: a first h whose block
+        holds at most START_ENTRIES entries (what a first call that misses at once costs), since a
+        calm stretch lasts hundreds of steps (the first from C = 0 to the first slip)."""
+        return Horizon(max(H_MIN, min(H_MAX, START_ENTRIES // max(entries, 1))))
 
     def steps(self, layers: int, width: int) -> int:
         """This call's h for ``layers`` layers of ``width`` = max(M, 2N) entries per column; 0: do not
