@@ -95,7 +95,7 @@ def test_the_sure_tests_never_say_more_than_the_exact_ones():
     well inside them both say calm."""
     g = torch.Generator().manual_seed(0)
     tol = 1e-6
-    near = torch.tensor([1e-13, 1e-11, 1e-10], dtype=torch.float64)          # within MARGIN of the threshold
+    near = torch.tensor([1e-13, 1e-11, 1e-10], dtype=torch.float64)          # within the margin of the threshold
     # |r| / (tol |b|) from 0.32 to 3.2, and just around 1
     scale = torch.cat([torch.logspace(-0.5, 0.5, 58, dtype=torch.float64), 1 - near, 1 + near])
     b = torch.randn(400, 64, generator=g, dtype=torch.float64)
@@ -117,6 +117,20 @@ def test_the_sure_tests_never_say_more_than_the_exact_ones():
     moved = slip.project(U, W, Cs, torch.ones(N, dtype=torch.float64))[1].any(-1)
     assert bool((~moved | ~sure).all()) and bool(sure[ratio.flatten() < 0.99].all())
     assert not bool(sure[ratio.flatten() >= 1].any())
+
+
+def test_the_margin_widens_with_float32_and_the_length_of_a_sum():
+    """float32 sums of 3,760 terms differ by order of 1e-4 relative: the band must cover that, and
+    the float32 sure test must not call a column kept that the exact float32 test does not."""
+    assert ahead.margin(3760, torch.float64) == ahead.MARGIN
+    assert ahead.margin(3760, torch.float32) > 1e-4
+    g = torch.Generator().manual_seed(1)
+    b = torch.randn(3760, 400, generator=g).float()
+    r = torch.randn(3760, 400, generator=g).float()
+    scale = torch.linspace(0.999, 1.001, 400)
+    r = r / cg.colnorm(r) * cg.colnorm(b) * 1e-5 * scale
+    sure = ahead._surely_kept(r, b, 1e-5)
+    assert bool(((cg.colnorm(r) <= 1e-5 * cg.colnorm(b)) | ~sure).all()) and not bool(sure[scale > 1].any())
 
 
 def test_horizon_grows_in_calm_and_shrinks_where_a_layer_leaves_it():

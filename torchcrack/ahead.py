@@ -17,22 +17,26 @@ loop would have taken, and a layer's leading calm steps are accepted up to its f
 is not calm, which the loop then takes as it always does (``tests/test_ahead.py`` compares whole
 runs with and without it).
 
-The work of steps past a layer's first non-calm one is lost, so the stepper starts ``h`` small
-and doubles it while every layer takes all of its steps (:class:`Horizon`).
+The chain runs in numpy: the same IEEE operations on the same operands, at a fraction of torch's
+cost per call, which at small n is most of a step's. The guess test and the slip test only decide;
+they run as plain sums with a margin, and a step they cannot decide is left to the loop
+(:func:`_surely_kept`, :func:`_surely_still`). The work of steps past a layer's first non-calm one
+is lost, so ``h`` starts from a cheap block and doubles while every layer takes all of its steps
+(:class:`Horizon`); where the block of one step is wide (many layers of a large lattice) a pass is
+memory-bound work that running ahead cannot remove, and no layer runs ahead (MAX_WIDTH).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from . import breaking, energy, relaxation
 from .cg import colnorm
-from .reduction import rowsum
 from .operator import K2, KAPPA, columns
+from .reduction import rowsum
 from .state import State
 
 H_MIN, H_MAX = 2, 256      # steps per call
@@ -206,16 +210,24 @@ def _energies(op, e1: torch.Tensor, alive: torch.Tensor, u: torch.Tensor, w: tor
     return top + rowsum((e2 * op.site_area[:, None]).permute(0, 2, 1).reshape(h * e, -1))
 
 
-MARGIN = 1e-9   # relative: far above the rounding by which two orders of a sum, or two roundings of a norm, differ
+MARGIN = 1e-9   # relative, at least: far above the rounding by which two orders of a float64 sum differ
+
+
+def margin(terms: int, dtype: torch.dtype) -> float:
+    """The relative band around a threshold that a plain sum of ``terms`` nonnegative terms (and a
+    few roundings more) cannot decide like the loop's sum of them in its own order: two orders differ
+    by at most about 2 terms eps relative; four times that, and at least MARGIN."""
+    return max(MARGIN, 8 * terms * torch.finfo(dtype).eps)
 
 
 def _surely_kept(r: torch.Tensor, b: torch.Tensor, tol: float) -> torch.Tensor:
     """(k,) bool: columns whose guess :func:`torchcrack.cg.direct` surely keeps under the rule "rhs"
-    (|r| <= tol |b| by its batch-invariant norms): |r|^2 <= tol^2 |b|^2 (1 - MARGIN) by plain sums
-    down the columns, which differ from those norms by far less than MARGIN. A column this cannot
-    decide is left to the loop, which decides it exactly. r, b: (2N, k)."""
+    (|r| <= tol |b| by its batch-invariant norms): |r|^2 <= tol^2 |b|^2 (1 - m) by plain sums down the
+    columns, m = :func:`margin` of their length. A column this cannot decide is left to the loop,
+    which decides it exactly. r, b: (2N, k)."""
     bb = (b * b).sum(0)
-    return ((r * r).sum(0) <= tol * tol * bb * (1 - MARGIN)) & (bb > 0) & torch.isfinite(bb)
+    m = margin(b.shape[0], b.dtype)
+    return ((r * r).sum(0) <= tol * tol * bb * (1 - m)) & (bb > 0) & torch.isfinite(bb)
 
 
 def _kept(r, b, tol, rule) -> torch.Tensor:
@@ -226,9 +238,10 @@ def _kept(r, b, tol, rule) -> torch.Tensor:
 
 def _surely_still(d: torch.Tensor, Cs: torch.Tensor) -> torch.Tensor:
     """(h e,) bool: columns none of whose sites :func:`torchcrack.slip.project` moves, surely: |d|^2 < limit^2
-    (1 - MARGIN) per site, d = U - W (h, 2N, e), Cs (h e,); project tests |((U - W) k2 V) / (k2 V)| >= limit,
-    within a few roundings of |d|. A column this cannot decide is left to the loop."""
+    (1 - m) per site, d = U - W (h, 2N, e), Cs (h e,), m = :func:`margin` of a few terms; project tests
+    |((U - W) k2 V) / (k2 V)| >= limit, within a few roundings of |d|. A column this cannot decide is
+    left to the loop."""
     d2 = d * d
     q = d2[:, 0::2] + d2[:, 1::2]                                                   # (h, N, e)
     limit = (Cs * math.sqrt(KAPPA / K2)).reshape(q.shape[0], 1, q.shape[2])
-    return (q < limit * limit * (1 - MARGIN)).all(1).reshape(-1)
+    return (q < limit * limit * (1 - margin(8, d.dtype))).all(1).reshape(-1)

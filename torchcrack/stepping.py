@@ -13,6 +13,10 @@ accepted step dt grows by ``dt_growth`` up to the cap (dt_max, and tau for euler
 With tau = 0 a removal starts a cascade: the layer is re-solved at the same C until no
 candidate is left. Layers never interact: each CG column stops on its own, and every
 other operation is elementwise per layer.
+
+After a layer's calm step (direct solve, its extrapolated guess kept, nothing slipping, no
+candidate) the same pass takes its next steps up to h at a time, with the same arithmetic
+(:mod:`torchcrack.ahead`), so a pass may advance a layer by many steps.
 """
 from __future__ import annotations
 
@@ -210,7 +214,9 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         state: state to continue from (e.g. a checkpoint or the ``state`` of an earlier
             Result, with a larger C_end); must match the lattice and B.
         recorder: receives series rows and snapshots; a :class:`MemoryRecorder` if None.
-        progress: called with the state after every pass of the loop.
+        progress: called with the state after every pass of the loop (a pass takes one trial of
+            every running layer, and up to ``ahead.H_MAX`` steps of a layer that runs ahead in a
+            calm stretch, so the layers of a batch do not keep pace in C).
         stop: called with the state before every pass; True ends the call there (layers
             not finished then have status ``"incomplete"``). Continuing from the returned
             state with the same settings gives the run that never stopped, bit for bit:
