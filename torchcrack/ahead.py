@@ -39,7 +39,7 @@ from .operator import K2, KAPPA, columns
 from .reduction import rowsum
 from .state import State
 
-H_MIN, H_MAX = 2, 256      # steps per call
+H_MIN, H_MAX = 2, 256      # steps per call (H_MAX = 0: the loop never runs ahead, as tests compare)
 START_ENTRIES = 1 << 14    # the first call's h: as many steps as this many entries hold (a cheap miss)
 BLOCK_ENTRIES = 1 << 19    # at most this many entries (h e max(M, 2N)) in one stacked array (4 MB)
 # layers x max(M, 2N) above which nobody runs ahead: there a pass is memory-bound work that running

@@ -66,14 +66,9 @@ def dt_cap(dt_max: float, tau: torch.Tensor, integrator: str | Integrator) -> to
     return cap
 
 
-def relax(x: torch.Tensor, target: torch.Tensor, phi: torch.Tensor,
-          one: torch.Tensor | bool | None = None) -> torch.Tensor:
-    """x + phi (target - x); exactly target where phi == 1. x, target: (B, N, 2); phi: (B,).
-
-    ``one``: the (B,) mask phi == 1 where the caller has it already, False when it is all False."""
-    if one is None:
-        one = phi == 1
-        one = one if bool(one.any()) else False
-    if one is False:               # no quasi-static layer: the blend alone, no selection
+def relax(x: torch.Tensor, target: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+    """x + phi (target - x); exactly target where phi == 1. x, target: (B, N, 2); phi: (B,)."""
+    one = phi == 1
+    if not bool(one.any()):        # no quasi-static layer: the blend alone, no selection
         return x + phi[:, None, None] * (target - x)
     return torch.where(one[:, None, None], target, x + phi[:, None, None] * (target - x))
