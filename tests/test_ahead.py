@@ -15,8 +15,9 @@ SCENES = {
     # a batch that mixes mu, tau (0 included) and Cs (inf included), with snapshots to hit
     "mixed": (12, dict(mu=[1.0, 0.5, 1.0, 1.0], tau=[0.01, 0.2, 0.0, 0.05], Cs=[0.3, 0.6, math.inf, 0.8]),
               dict(C_end=1.6, snapshots=(0.4, 1.0, 1.6))),
-    # tau far below dt_max: those layers relax with the exact factor (stepping.auto_exact)
-    "tiny_tau": (10, dict(mu=1.0, tau=[1e-6, 0.3], Cs=[0.5, 0.9]), dict(C_end=1.4, integrator="exact")),
+    # euler, one tau far below dt_max: that layer relaxes with the exact factor (stepping.auto_exact)
+    "tiny_tau": (10, dict(mu=1.0, tau=[1e-6, 0.3], Cs=[0.5, 0.9]), dict(C_end=1.4)),
+    "exact": (10, dict(mu=1.0, tau=[0.002, 0.3], Cs=[0.5, 0.9]), dict(C_end=1.4, integrator="exact")),
     "float32": (10, dict(mu=1.0, tau=0.01, Cs=0.5), dict(C_end=1.4, dtype="float32")),
     # enough layers for the chain to write the products' block directly (ahead.WIDE_FROM)
     "wide": (8, dict(mu=1.0, tau=[0.01, 0.1] * 5, Cs=[0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 2.0, math.inf]),
@@ -57,6 +58,7 @@ def _equal(a, b):
     return np.array_equal(a, b, equal_nan=True) and np.array_equal(np.signbit(a), np.signbit(b))
 
 
+@pytest.mark.filterwarnings("ignore::torchcrack.warnings.TorchcrackWarning")
 @pytest.mark.parametrize("name", SCENES)
 def test_running_ahead_gives_the_loops_run(name, monkeypatch):
     loop, loop_rec, none = _run(name, monkeypatch, 0)
