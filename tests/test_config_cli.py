@@ -178,8 +178,9 @@ def test_sigterm_leaves_an_interrupted_manifest(tmp_path):
 def test_interrupted_run_keeps_finished_work_and_says_interrupted(tmp_path):
     from torchcrack import rundir
     cfg = config.load(write(tmp_path, TINY))
+
     def progress(info):
-        # the mean C of the two layers past 0.95 of C_end = 1.3: both are past the 0.5 snapshot
+        # the two layers' mean C at 0.95, neither beyond C_end = 1.3: both are past the 0.5 snapshot
         if info["C"] >= 0.95:
             raise KeyboardInterrupt
 
