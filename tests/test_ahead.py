@@ -19,7 +19,7 @@ SCENES = {
     "tiny_tau": (10, dict(mu=1.0, tau=[1e-6, 0.3], Cs=[0.5, 0.9]), dict(C_end=1.4)),
     "exact": (10, dict(mu=1.0, tau=[0.002, 0.3], Cs=[0.5, 0.9]), dict(C_end=1.4, integrator="exact")),
     "float32": (10, dict(mu=1.0, tau=0.01, Cs=0.5), dict(C_end=1.4, dtype="float32")),
-    # enough layers for the chain to write the products' block directly (ahead.WIDE_FROM)
+    # ten layers: the calm ones run ahead together, each to its own first step that is not calm
     "wide": (8, dict(mu=1.0, tau=[0.01, 0.1] * 5, Cs=[0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 2.0, math.inf]),
              dict(C_end=1.3, snapshots=(0.9,))),
     # no layer can slip (the loop then leaves w as it is) and dt grows from a small start

@@ -34,9 +34,7 @@ import numpy as np
 import torch
 
 from . import breaking, energy, relaxation
-from .cg import colnorm
 from .operator import K2, KAPPA, columns
-from .reduction import rowsum
 from .state import State
 
 H_MIN, H_MAX = 2, 256      # steps per call (H_MAX = 0: the loop never runs ahead, as tests compare)
@@ -46,7 +44,6 @@ BLOCK_ENTRIES = 1 << 19    # at most this many entries (h e max(M, 2N)) in one s
 # ahead does not remove, only its fixed cost, small beside it (measured: docs/performance.md,
 # "Calm steps taken ahead": n = 40 with 16 layers, 60,000, no faster; n = 100 with 16, slower)
 MAX_WIDTH = 1 << 15
-WIDE_FROM = 8              # from this many layers the chain writes the products' block directly
 
 
 @dataclass
@@ -97,7 +94,9 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
         relax: the run's :class:`torchcrack.stepping._Relaxation` (operator, parameters, settings,
             stiffness and shrink load).
         st: the state after an accepted calm step of every layer in E (its guess kept, nothing
-            slipped, no candidate, nothing removed), solved directly (``run.solve = "direct"``).
+            slipped, no candidate, nothing removed), solved directly (``run.solve = "direct"``)
+            under the stopping rule "rhs" (the default; under "initial" a guess is kept only with
+            a zero residual, and the stepper does not run ahead).
         target: (B,) the next C target of each layer; a step may not reach it (the loop cuts it).
         cap: (B,) largest dt; growth: dt's factor after an accepted step.
         h: steps to try.
@@ -126,17 +125,12 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
         phi = torch.where(relax.exact[E], relaxation.factor(dts, tau, "exact"), phi)
     ones = (phi == 1).numpy()
     any_one, phi = bool(ones.any()), phi.numpy()
-    # U, its slope, u and w in the solver's column layout (2N, e), step j into slice j of a buffer
-    # (elementwise operations round the same in any layout); the products take the (2N, h e) block
-    # of columns. With many layers the buffer is that block, (2N, h, e) (each row of a step is e
-    # contiguous values); with few, (h, 2N, e) (each step contiguous) and the block a copy.
+    # U, its slope, u and w in the solver's column layout (2N, e), step j into slice j of an
+    # (h, 2N, e) buffer (elementwise operations round the same in any layout); the products then
+    # take the (2N, h e) block of columns, one copy per quantity
     Uc, dUc, uc, wc, Wc = (columns(x).numpy() for x in (U, dU, u, w, W))
-    wide = e >= WIDE_FROM
-    XU, XdU, Xu, Xw = (torch.empty((2 * N, h, e) if wide else (h, 2 * N, e), dtype=U.dtype) for _ in range(4))
+    XU, XdU, Xu, Xw = (torch.empty(h, 2 * N, e, dtype=U.dtype) for _ in range(4))
     nU, ndU, nu, nw = (x.numpy() for x in (XU, XdU, Xu, Xw))
-    if wide:               # steps first, as views: (h, 2N, e)
-        XU, XdU, Xu, Xw = (x.permute(1, 0, 2) for x in (XU, XdU, Xu, Xw))
-        nU, ndU, nu, nw = (x.transpose(1, 0, 2) for x in (nU, ndU, nu, nw))
     tmp = np.empty_like(Uc)
     for j in range(h):
         d, p = dtj[j], phi[j]
@@ -154,7 +148,7 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
         Uc = x0
     Cj, dt_state, fits, Wc = torch.from_numpy(Cj), torch.from_numpy(dt_state), torch.from_numpy(fits), torch.from_numpy(Wc)
     hE = h * e
-    block = lambda X: X.permute(1, 0, 2).reshape(2 * N, hE)     # (h, 2N, e) -> (2N, h e), column j e + i (a view if wide)
+    block = lambda X: X.permute(1, 0, 2).reshape(2 * N, hE)     # (h, 2N, e) -> (2N, h e), column j e + i
     # everything else once, over the h e columns (column j e + i: layer E[i] at its step j + 1)
     rows = E.repeat(h)
     Cst = Cj.reshape(-1)
@@ -164,7 +158,7 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
     everything = torch.arange(hE)
     r = b - relax.stiff.take(rows).bind(alive.repeat(h, 1))(block(XU), everything)
     calm = fits.reshape(-1).clone()
-    calm &= _surely_kept(r, b, s.cg_tol) if s.cg_rule == "rhs" else _kept(r, b, s.cg_tol, relax.choice.cg_rule)
+    calm &= _surely_kept(r, b, s.cg_tol)
     if relax.any_slip:
         calm &= _surely_still(XU - Wc, lay.Cs[rows])
     e1 = energy.e1(op.strain(block(Xu)), Cst, lay.mu[rows])                                    # (h e, M)
@@ -185,7 +179,8 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
                  dt=pick(dt_state.reshape(-1)[last], st.dt),
                  steps=st.steps.index_add(0, A, taken[moved]))
     keep = torch.nonzero((torch.arange(h)[:, None] < taken[None, :]).reshape(-1)).flatten()
-    energies = _energies(op, e1, alive, Xu, Xw)
+    as_rows = lambda X: X.permute(0, 2, 1).reshape(hE, N, 2)     # (h, 2N, e) -> (h e, N, 2), row j e + i
+    energies = energy.total(op, e1, alive.expand(h, e, -1).reshape(hE, -1), as_rows(Xu), as_rows(Xw))
     whole = len(keep) == hE
     at = (lambda x: x) if whole else (lambda x: x[keep])
     energies = at(energies)
@@ -195,19 +190,6 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
              "dt": at(dts.reshape(-1)).numpy(), "energy": energies.numpy(),
              "n_broken": at(st.n_broken[rows]).numpy(), "n_slip": zeros, "cg_iters": zeros, "rejected": zeros}
     return Ahead(taken=taken, state=new, rows=table)
-
-
-def _energies(op, e1: torch.Tensor, alive: torch.Tensor, u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """:func:`torchcrack.energy.total` of every column: e1 (h e, M), alive (e, M), u, w (h, 2N, e) -> (h e,).
-
-    The same operations on the same operands; the bottom term is formed in the column layout and
-    only its per-site values (half the entries of u) are laid out in rows for the row sums."""
-    h, _, e = u.shape
-    top = rowsum(e1 * alive.expand(h, e, -1).reshape(h * e, -1) * op.tri_area)
-    d = u - w
-    d2 = d * d
-    e2 = 0.5 * K2 * (d2[:, 0::2] + d2[:, 1::2])                                     # energy.e2: (h, N, e)
-    return top + rowsum((e2 * op.site_area[:, None]).permute(0, 2, 1).reshape(h * e, -1))
 
 
 MARGIN = 1e-9   # relative, at least: far above the rounding by which two orders of a float64 sum differ
@@ -228,12 +210,6 @@ def _surely_kept(r: torch.Tensor, b: torch.Tensor, tol: float) -> torch.Tensor:
     bb = (b * b).sum(0)
     m = margin(b.shape[0], b.dtype)
     return ((r * r).sum(0) <= tol * tol * bb * (1 - m)) & (bb > 0) & torch.isfinite(bb)
-
-
-def _kept(r, b, tol, rule) -> torch.Tensor:
-    """(k,) bool: the direct solve's own test (any rule), with its norms."""
-    bnorm = colnorm(b)
-    return (colnorm(r) <= tol * rule(bnorm, r)) & (bnorm > 0) & torch.isfinite(bnorm)
 
 
 def _surely_still(d: torch.Tensor, Cs: torch.Tensor) -> torch.Tensor:

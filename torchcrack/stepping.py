@@ -276,7 +276,8 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
     refreshes_seen = -1             # relax.precond.refreshes when factor_base was last compared
     # calm steps several at a time (torchcrack.ahead: the same arithmetic), after a direct solve's calm step
     width = max(M, 2 * N)
-    runs_ahead = ahead.H_MAX > 0 and settings.linear == "direct" and width <= ahead.MAX_WIDTH
+    runs_ahead = ahead.H_MAX > 0 and settings.linear == "direct" and settings.cg_rule == "rhs" \
+        and width <= ahead.MAX_WIDTH
     horizon = ahead.Horizon.start(B * width) if runs_ahead else None
     t0 = time.perf_counter()
 

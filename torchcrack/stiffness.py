@@ -11,6 +11,8 @@ correction grows with the number of broken triangles, not with the lattice.
 """
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import scipy.sparse as sp
 import torch
@@ -60,8 +62,9 @@ class Stiffness:
     def take(self, rows: torch.Tensor) -> "Stiffness":
         """The stiffness of the layers ``rows`` (R,) int64, repeats allowed, sharing this one's
         assembled matrices: column i of its products is layer rows[i]'s."""
-        s = object.__new__(Stiffness)
-        s.op, s.mu, s.group, s.mu_values, s.K0 = self.op, self.mu[rows], self.group[rows], self.mu_values, self.K0
+        s = copy.copy(self)
+        s.mu, s.group = self.mu[rows], self.group[rows]
+        s.__dict__.pop("_last", None)        # a bound mask of self's layers, not of these
         return s
 
     def bind(self, alive: torch.Tensor):
