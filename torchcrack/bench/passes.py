@@ -9,7 +9,7 @@ absolute imports only, and only ``speed.warm_states`` / ``speed.window``, which 
 ns, batches, calm passes, cracking passes; CLOCK=cpu times the windows by process time instead
 of the wall clock (steadier on a shared machine); REPS: best of that many windows; THREADS: torch
 threads (default 1; with CLOCK=cpu more threads add up their CPU); --profile prints a cProfile of
-one window per case instead.
+one window per case instead (PLINES: how many of its lines, default 18).
 """
 import sys, dataclasses, json, math, time, warnings
 import torch
