@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import torch
 
+from . import masks
 from .operator import KAPPA
 
 CB = 1.0                           # critical shrinking rate, scaled to 1
@@ -18,14 +19,9 @@ THRESHOLD = 0.5 * KAPPA * CB ** 2  # e1 at which a triangle breaks
 
 def candidates(e1: torch.Tensor, alive: torch.Tensor) -> torch.Tensor:
     """(B, M) bool: live triangles at or above the threshold."""
-    return alive & (e1 >= THRESHOLD)
+    return masks.at_least(e1, THRESHOLD, alive)
 
 
 def strongest(e1: torch.Tensor, cand: torch.Tensor) -> torch.Tensor:
     """(B,) index of the candidate with the largest e1, first index on ties (-1: none)."""
-    some = cand.any(-1)
-    if not bool(some.any()):       # no candidate anywhere (the calm passes): no masking, no argmax
-        return torch.full(some.shape, -1, dtype=torch.int64, device=e1.device)
-    masked = torch.where(cand, e1, torch.full_like(e1, -torch.inf))
-    idx = torch.argmax(masked, dim=-1)
-    return torch.where(some, idx, torch.full_like(idx, -1))
+    return masks.argmax_where(e1, cand)

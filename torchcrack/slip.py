@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
+from . import masks
 from .energy import e2
 from .operator import K2, KAPPA
 
@@ -30,7 +32,9 @@ def force(U: torch.Tensor, W: torch.Tensor, site_area: torch.Tensor) -> torch.Te
 
 def pull(U: torch.Tensor, W: torch.Tensor, site_area: torch.Tensor) -> torch.Tensor:
     """``force(U, W, V) / (k2 V)`` (= U - W up to rounding), bit for bit, without autograd. -> (B, N, 2)."""
-    kv = (K2 * site_area)[None, :, None]
+    # k2 V per coordinate, (N, 2): torch broadcasts a factor along the short last axis about 5x
+    # slower than it multiplies two (N, 2) arrays (the same products either way)
+    kv = _pair(K2 * site_area)
     # contiguous, as autograd's gradient is: vector_norm rounds differently with the layout
     # (U comes in transposed from the solver's (2N, B) block)
     return (((U - W) * kv) / kv).contiguous()
@@ -52,8 +56,18 @@ def project(U: torch.Tensor, W: torch.Tensor, Cs: torch.Tensor,
     d = pull(U, W, site_area)                                         # = U - W
     r = torch.linalg.vector_norm(d, dim=-1)
     slipping = r >= limit          # at equality the move below is zero
-    if not bool(slipping.any()):   # a calm stretch, Cs = inf: nothing moves
+    if not masks.any_(slipping):   # a calm stretch, Cs = inf: nothing moves
         return W, slipping
     scale = torch.where(slipping, limit / r.clamp_min(torch.finfo(r.dtype).tiny), 1.0)
-    W_new = torch.where(slipping[..., None], U - d * scale[..., None], W)
+    # per site to per coordinate as (B, N, 2) copies: see pull
+    W_new = torch.where(_pair(slipping), U - d * _pair(scale), W)
     return W_new, slipping
+
+
+def _pair(x: torch.Tensor) -> torch.Tensor:
+    """(..., N) -> (..., N, 2): each site's value for both coordinates, contiguous.
+
+    numpy's repeat on CPU: torch's copy of a broadcast along the short last axis costs 3x as much."""
+    if x.device.type != "cpu":
+        return x[..., None].expand(*x.shape, 2).contiguous()
+    return torch.from_numpy(np.repeat(x.numpy(), 2, axis=-1).reshape(*x.shape, 2))

@@ -124,6 +124,8 @@ class State:
 
     def select(self, keep: torch.Tensor, new: "State") -> "State":
         """Per layer: fields of ``new`` where keep (B,) is True, else of self."""
+        if not bool(keep.any()):     # every layer keeps its state (one layer's rejected trial)
+            return self
         out = {}
         for f in dataclasses.fields(self):
             a, b = getattr(self, f.name), getattr(new, f.name)

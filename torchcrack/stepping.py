@@ -30,7 +30,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from . import ahead, breaking, cg, energy, precond, relaxation, rules, slip, solvers
+from . import ahead, breaking, cg, energy, masks, precond, relaxation, rules, slip, solvers
 from .lattice import Lattice
 from .operator import KAPPA, StrainOperator, build, columns, sites
 from .recorder import SERIES_COLUMNS, MemoryRecorder, Recorder, record_removals  # noqa: F401 (re-exported)
@@ -301,7 +301,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         # 4. breaking
         e1 = energy.e1(op.strain(columns(tr.u)), C_try, layers.mu)
         cand = breaking.candidates(e1, st.alive)
-        n_cand = cand.sum(-1)
+        n_cand = masks.count(cand)
         ok = running & ~failed_now
         # at the floor when the intended step is dt_min: the realized C_try - C can round to
         # just above dt_min (C = 2.51, dt 1e-6: 1.00000000014e-6), which must not reject forever
@@ -324,9 +324,12 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         # the slope of U feeds the next initial guess; a step that follows a removal
         # carries the jump of U from that removal, which is no rate
         slope_ok = (dt_try > 0) & ~st.broke
-        dUdC = (tr.U - st.U) / torch.where(slope_ok, dt_try, 1.0)[:, None, None]
-        if not bool(slope_ok.all()):
-            dUdC = torch.where(slope_ok[:, None, None], dUdC, st.dUdC)
+        if not bool(slope_ok.any()):      # no layer has a rate (B = 1, after a removal): the slope carries over
+            dUdC = st.dUdC
+        else:
+            dUdC = (tr.U - st.U) / torch.where(slope_ok, dt_try, 1.0)[:, None, None]
+            if not bool(slope_ok.all()):
+                dUdC = torch.where(slope_ok[:, None, None], dUdC, st.dUdC)
         new = State(
             C=C_try, u=tr.u, w=tr.w, U=tr.U, W=tr.W, dUdC=dUdC, e1=e1, alive=alive_new,
             dt=torch.where(st.cascade, st.dt, torch.minimum(st.dt * settings.dt_growth, cap)),

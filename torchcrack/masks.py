@@ -1,0 +1,52 @@
+"""Tests on boolean masks and comparisons against a threshold, through numpy on CPU.
+
+At the sizes of a layer (10^4 sites, 2 x 10^4 triangles) torch's kernels for a comparison, an
+``any`` or a count cost 5-15x numpy's on the same memory (measured: ``t >= 0.5`` 25 against 3 us,
+``m.any()`` 30-47 against 1.5-5 us at 23,200 entries, one thread). A comparison and a test on
+booleans are exact, so either library gives the same result; tensors off the CPU stay in torch.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+def any_(mask: torch.Tensor) -> bool:
+    """Whether any entry of the bool tensor ``mask`` is True."""
+    if mask.device.type != "cpu":
+        return bool(mask.any())
+    return bool(mask.numpy().any())
+
+
+def at_least(x: torch.Tensor, threshold: float, where: torch.Tensor) -> torch.Tensor:
+    """``where & (x >= threshold)``, elementwise; x float, where bool, the same shape. -> bool tensor (a NaN is below)."""
+    if x.device.type != "cpu":
+        return where & (x >= threshold)
+    return torch.from_numpy(np.greater_equal(x.numpy(), threshold) & where.numpy())
+
+
+def count(mask: torch.Tensor) -> torch.Tensor:
+    """True entries per row of a (B, n) bool tensor. -> (B,) int64."""
+    if mask.device.type != "cpu":
+        return mask.sum(-1)
+    return torch.from_numpy(np.count_nonzero(mask.numpy(), axis=-1).astype(np.int64))
+
+
+def argmax_where(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Per row of (B, n): the index of the largest x among the True entries of mask, the first on
+    ties, -1 in a row without one (the argmax of x masked to -inf, without a pass over every entry). -> (B,) int64."""
+    if x.device.type != "cpu":
+        some = mask.any(-1)
+        idx = torch.argmax(torch.where(mask, x, torch.full_like(x, -torch.inf)), dim=-1)
+        return torch.where(some, idx, torch.full_like(idx, -1))
+    out = np.full(mask.shape[0], -1, dtype=np.int64)
+    m = mask.numpy()
+    if m.any():                 # flatnonzero of the contiguous block: 2-D nonzero costs 10x more
+        rows, cols = np.divmod(np.flatnonzero(m), m.shape[1])
+        # by row, then the largest value, then the lowest index: the first of each row wins
+        order = np.lexsort((cols, -x.numpy()[rows, cols], rows))
+        rows, cols = rows[order], cols[order]
+        first = np.ones(rows.size, dtype=bool)
+        first[1:] = rows[1:] != rows[:-1]
+        out[rows[first]] = cols[first]
+    return torch.from_numpy(out)
