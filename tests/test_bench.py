@@ -179,6 +179,7 @@ def test_dataset_cost_section_of_bench_speed(spd):
     assert 0.03 < frac < 0.3                                   # a crack network, not an empty or a full mask
 
 
+@pytest.mark.slow      # end to end, long: in .ci/run's slow phase (the default suite stays short)
 def test_identity_harness_sees_a_changed_bit_and_nothing_else(tmp_path, capsys):
     """bench/identity.py's comparison: a run's outputs compared with a copy are identical, NaN equals NaN,
     and a one-ulp change of one value, a dtype change and a missing array are each reported by key;
@@ -209,6 +210,7 @@ def test_identity_harness_sees_a_changed_bit_and_nothing_else(tmp_path, capsys):
     assert identity.differences(ref, new) == ["series.energy", "state.steps", "status"]
 
 
+@pytest.mark.slow      # end to end, long: in .ci/run's slow phase (the default suite stays short)
 def test_whole_run_batch_rows_are_batches_whose_layers_alone_match_them():
     from torchcrack.bench import backends
     rows = backends.batch_runs(quick=True, say=lambda *_: None)

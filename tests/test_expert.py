@@ -82,6 +82,7 @@ def test_agreement_reports_no_branch_when_both_codes_agree_and_a_branch_when_the
     assert loose["branch_step"] is not None and loose["branch_step"] < loose["steps"][0]
 
 
+@pytest.mark.slow      # end to end, long: in .ci/run's slow phase (the default suite stays short)
 def test_batch_vs_alone_checks_each_sampled_layer_against_its_batch_row(monkeypatch):
     """backends.batch_vs_alone's 'bit for bit' column: True for the real batch, False once a
     sampled layer alone is run with another tau than its batch row."""

@@ -47,6 +47,7 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow      # end to end, long: in .ci/run's slow phase (the default suite stays short)
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/status")
 def test_peak_rss_of_200_layers_stays_within_10_percent_of_the_first_chunk(tmp_path):
     import json
@@ -82,6 +83,7 @@ RECORDER_SCRIPT = textwrap.dedent("""
 C_END = "3.0"
 
 
+@pytest.mark.slow      # end to end, long: in .ci/run's slow phase (the default suite stays short)
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/status")
 def test_in_memory_recorder_grows_the_peak_rss_as_little_as_keeping_nothing():
     # 4 layers at n = 40 to C = 3 (about 3,000 passes, 12,000 rows): keeping each pass's small

@@ -75,6 +75,7 @@ def test_simulate_stopped_and_continued_is_the_same_run(solver, solve):
     assert not torch.equal(drift.state.u, whole.state.u)
 
 
+@pytest.mark.slow      # end to end, long: in .ci/run's slow phase (the default suite stays short)
 def test_killed_four_times_then_resumed_is_byte_identical(sweep):
     """SIGKILL between a checkpoint's temp file and its rename, after a segment's rows but
     before its checkpoint, right after a chunk finished, and from outside at a random moment;
