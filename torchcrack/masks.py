@@ -19,7 +19,8 @@ def any_(mask: torch.Tensor) -> bool:
 
 
 def at_least(x: torch.Tensor, threshold: float, where: torch.Tensor) -> torch.Tensor:
-    """``where & (x >= threshold)``, elementwise; x float, where bool, the same shape. -> bool tensor (a NaN is below)."""
+    """``where & (x >= threshold)``, elementwise; x float, where bool, broadcastable against each other
+    (as torch's operators broadcast). -> bool tensor (a NaN is below the threshold)."""
     if x.device.type != "cpu":
         return where & (x >= threshold)
     return torch.from_numpy(np.greater_equal(x.numpy(), threshold) & where.numpy())
