@@ -150,12 +150,14 @@ def test_existing_out_dir_refused(tmp_path, capsys):
     assert (out / "x").read_text() == "keep"
 
 
+@pytest.mark.slow      # end to end, long: in .ci/run's slow phase (the default suite stays short)
 def test_module_entry_point(tmp_path):
     r = subprocess.run([sys.executable, "-m", "torchcrack", "run", str(write(tmp_path, "[model]\nmu = -1\n"))],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "[model] mu" in r.stderr
 
 
+@pytest.mark.slow      # end to end, long: in .ci/run's slow phase (the default suite stays short)
 def test_sigterm_leaves_an_interrupted_manifest(tmp_path):
     out = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "torchcrack", "run", str(write(tmp_path, TINY)),
@@ -207,6 +209,7 @@ def test_seed_sweep_writes_one_lattice_per_seed(tmp_path):
     assert [r["seed"] for r in csv.DictReader(open(out / "members.csv"))] == ["0", "1"]
 
 
+@pytest.mark.slow      # end to end, long: in .ci/run's slow phase (the default suite stays short)
 def test_workers_give_the_same_run_as_one_process(tmp_path):
     p = write(tmp_path, TINY.replace("C_end = 1.3", "C_end = 1.1").replace("[0.5, 1.3]", "[0.5, 1.1]"))
     one, two = tmp_path / "one", tmp_path / "two"

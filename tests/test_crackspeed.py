@@ -101,6 +101,7 @@ def test_junction_angle_of_a_crack_from_the_side_of_another(deg):
     assert len(crackspeed.junction_angles(old, C1, A)) == 0
 
 
+@pytest.mark.slow      # end to end, long: in .ci/run's slow phase (the default suite stays short)
 def test_from_run_reads_a_run_directory_as_the_run_in_memory(tmp_path):
     """crackspeed.from_run(run_dir, member) gives the branches of that member's removals in the
     directory, which are those of the same layers simulated in memory (lattice seed per member,

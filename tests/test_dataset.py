@@ -187,6 +187,7 @@ def test_stats_cli_matches_the_dataset(run_dir, capsys):
     assert main(["stats", str(run_dir / "nope")]) == 2
 
 
+@pytest.mark.slow      # end to end, long: in .ci/run's slow phase (the default suite stays short)
 def test_two_workers_write_the_same_dataset(run_dir, tmp_path):
     (tmp_path / "c.toml").write_text(TINY.replace('name = "tiny"', 'name = "tiny"\nworkers = 2'))
     two = rundir.run(config.load(tmp_path / "c.toml"), tmp_path / "two")

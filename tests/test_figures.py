@@ -30,6 +30,7 @@ def check(out, names):
     return summary
 
 
+@pytest.mark.slow      # end to end, long: in .ci/run's slow phase (the default suite stays short)
 def test_quick_pattern_and_series_figures(tmp_path, capsys):
     assert cli.main(["figures", "--quick", "--only", "fig09", "--out", str(tmp_path), "--quiet"]) == 0
     s = check(tmp_path, ["fig09"])

@@ -20,8 +20,8 @@ import torch
 from torchcrack import runstatus
 from resume_sweep import SWEEP, _files  # noqa: F401  (the uninterrupted run: conftest.sweep)
 
-CASES = [                        # executor, workers, signal; the first is quick, the rest start processes
-    ("local", 1, "term"),
+CASES = [                        # executor, workers, signal; all in the slow phase (each is a whole sweep signalled)
+    pytest.param("local", 1, "term", marks=pytest.mark.slow),
     pytest.param("local", 1, "int", marks=pytest.mark.slow),
     pytest.param("local", 2, "term", marks=pytest.mark.slow),
     pytest.param("local", 2, "int", marks=pytest.mark.slow),
