@@ -1,6 +1,5 @@
 """torchcrack.masks: numpy's comparisons and mask tests give what torch's formulas give, exactly,
 on awkward data (ties, NaN, +-inf, rows without a True entry, float32, broadcasting, strided views)."""
-import numpy as np
 import pytest
 import torch
 
