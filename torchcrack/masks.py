@@ -30,7 +30,7 @@ def count(mask: torch.Tensor) -> torch.Tensor:
     """True entries per row of a (B, n) bool tensor. -> (B,) int64."""
     if mask.device.type != "cpu":
         return mask.sum(-1)
-    return torch.from_numpy(np.count_nonzero(mask.numpy(), axis=-1).astype(np.int64))
+    return torch.from_numpy(np.count_nonzero(mask.numpy(), axis=-1).astype(np.int64, copy=False))
 
 
 def argmax_where(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

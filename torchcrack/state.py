@@ -123,8 +123,11 @@ class State:
         return (~self.alive).sum(-1)
 
     def select(self, keep: torch.Tensor, new: "State") -> "State":
-        """Per layer: fields of ``new`` where keep (B,) is True, else of self."""
-        if not bool(keep.any()):     # every layer keeps its state (one layer's rejected trial)
+        """Per layer: fields of ``new`` where keep (B,) is True, else of self (``new`` itself where
+        every layer takes it, self where none does: the same values, without a pass over the fields)."""
+        if bool(keep.all()):
+            return new
+        if not bool(keep.any()):
             return self
         out = {}
         for f in dataclasses.fields(self):

@@ -343,10 +343,8 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         rejected_before = st.rejected
         any_reject = bool(reject.any())
         retry = choice.locate(st.e1, e1, cand, dt_try, dt_min) if any_reject else None
-        # per-pass work only where something happens: a pass where every layer accepts (the
-        # common case) takes the new state as it is; a selection by an all-True mask is the same
         all_accept = bool(accept.all())
-        st = new if all_accept else st.select(accept, new)
+        st = st.select(accept, new)      # the new state itself where every layer accepts (the common case)
         if any_reject:
             st = st.set(dt=torch.where(reject, retry, st.dt),
                         rejected=torch.where(reject, st.rejected + 1, st.rejected))
