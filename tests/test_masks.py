@@ -24,7 +24,6 @@ def test_mask_tests_equal_torch_formulas(dtype, B):
     x, where = _data(B, 301, dtype, seed=B)
     got = masks.at_least(x, 0.5, where)
     assert got.dtype == torch.bool and torch.equal(got, where & (x >= 0.5))
-    assert torch.equal(masks.count(got), got.sum(-1))
     assert masks.any_(got) is True and masks.any_(torch.zeros(B, 9, dtype=torch.bool)) is False
     # the strongest: the argmax of x masked to -inf, the first index on ties, -1 without a candidate
     ref = torch.argmax(torch.where(got, x, torch.full_like(x, -torch.inf)), dim=-1)

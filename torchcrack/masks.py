@@ -1,9 +1,10 @@
 """Tests on boolean masks and comparisons against a threshold, through numpy on CPU.
 
-At the sizes of a layer (10^4 sites, 2 x 10^4 triangles) torch's kernels for a comparison, an
-``any`` or a count cost 5-15x numpy's on the same memory (measured: ``t >= 0.5`` 25 against 3 us,
-``m.any()`` 30-47 against 1.5-5 us at 23,200 entries, one thread). A comparison and a test on
-booleans are exact, so either library gives the same result; tensors off the CPU stay in torch.
+At the sizes of a layer (10^4 sites, 2 x 10^4 triangles) torch's kernels for a comparison or an
+``any`` cost 6-18x numpy's on the same memory (``t >= 0.5`` 20-44 against 3-5 us, ``m.any()`` 24-51
+against 1.5-3 us at 23,200 entries, one thread: ``benchmarks/kernels.py``; a count costs the same in
+both, and stays in torch). A comparison and a test on booleans are exact, so either library gives
+the same result; tensors off the CPU stay in torch.
 """
 from __future__ import annotations
 
@@ -24,13 +25,6 @@ def at_least(x: torch.Tensor, threshold: float, where: torch.Tensor) -> torch.Te
     if x.device.type != "cpu":
         return where & (x >= threshold)
     return torch.from_numpy(np.greater_equal(x.numpy(), threshold) & where.numpy())
-
-
-def count(mask: torch.Tensor) -> torch.Tensor:
-    """True entries per row of a (B, n) bool tensor. -> (B,) int64."""
-    if mask.device.type != "cpu":
-        return mask.sum(-1)
-    return torch.from_numpy(np.count_nonzero(mask.numpy(), axis=-1).astype(np.int64, copy=False))
 
 
 def argmax_where(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -32,8 +32,8 @@ def force(U: torch.Tensor, W: torch.Tensor, site_area: torch.Tensor) -> torch.Te
 
 def pull(U: torch.Tensor, W: torch.Tensor, site_area: torch.Tensor) -> torch.Tensor:
     """``force(U, W, V) / (k2 V)`` (= U - W up to rounding), bit for bit, without autograd. -> (B, N, 2)."""
-    # k2 V per coordinate, (N, 2): torch broadcasts a factor along the short last axis about 5x
-    # slower than it multiplies two (N, 2) arrays (the same products either way)
+    # k2 V per coordinate, (N, 2): torch multiplies by a factor broadcast along the short last axis
+    # about 3x slower than by an (N, 2) one (the same products either way; benchmarks/kernels.py)
     kv = _pair(K2 * site_area)
     # contiguous, as autograd's gradient is: vector_norm rounds differently with the layout
     # (U comes in transposed from the solver's (2N, B) block)
@@ -65,9 +65,11 @@ def project(U: torch.Tensor, W: torch.Tensor, Cs: torch.Tensor,
 
 
 def _pair(x: torch.Tensor) -> torch.Tensor:
-    """(..., N) -> (..., N, 2): each site's value for both coordinates, contiguous.
+    """(..., N) -> (..., N, 2): each site's value for both coordinates, contiguous, so that the products
+    and the selection after it run on same-shape arrays.
 
-    numpy's repeat on CPU: torch's copy of a broadcast along the short last axis costs 3x as much."""
+    numpy's repeat on CPU: with it ``project`` at n = 100 sizes takes 0.85x the time per layer it takes
+    with torch's copy of the broadcast for 16 layers, the same for one (``benchmarks/kernels.py``)."""
     if x.device.type != "cpu":
         return x[..., None].expand(*x.shape, 2).contiguous()
     return torch.from_numpy(np.repeat(x.numpy(), 2, axis=-1).reshape(*x.shape, 2))

@@ -30,7 +30,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from . import ahead, breaking, cg, energy, masks, precond, relaxation, rules, slip, solvers
+from . import ahead, breaking, cg, energy, precond, relaxation, rules, slip, solvers
 from .lattice import Lattice
 from .operator import KAPPA, StrainOperator, build, columns, sites
 from .recorder import SERIES_COLUMNS, MemoryRecorder, Recorder, record_removals  # noqa: F401 (re-exported)
@@ -301,7 +301,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         # 4. breaking
         e1 = energy.e1(op.strain(columns(tr.u)), C_try, layers.mu)
         cand = breaking.candidates(e1, st.alive)
-        n_cand = masks.count(cand)
+        n_cand = cand.sum(-1)
         ok = running & ~failed_now
         # at the floor when the intended step is dt_min: the realized C_try - C can round to
         # just above dt_min (C = 2.51, dt 1e-6: 1.00000000014e-6), which must not reject forever
