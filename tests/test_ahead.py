@@ -11,17 +11,18 @@ from torchcrack.stepping import MemoryRecorder
 
 H_MAX = ahead.H_MAX     # as shipped (the runs below set it)
 
+# dt_max is twice the default in every scene: half the steps to compare, the same code paths
 SCENES = {
     # a batch that mixes mu, tau (0 included) and Cs (inf included), with snapshots to hit
     "mixed": (12, dict(mu=[1.0, 0.5, 1.0, 1.0], tau=[0.01, 0.2, 0.0, 0.05], Cs=[0.3, 0.6, math.inf, 0.8]),
-              dict(C_end=1.6, snapshots=(0.4, 1.0, 1.6))),
+              dict(C_end=1.6, snapshots=(0.4, 1.0, 1.6), dt_max=2e-3)),
     # euler, one tau far below dt_max: that layer relaxes with the exact factor (stepping.auto_exact)
-    "tiny_tau": (10, dict(mu=1.0, tau=[1e-6, 0.3], Cs=[0.5, 0.9]), dict(C_end=1.4)),
-    "exact": (10, dict(mu=1.0, tau=[0.002, 0.3], Cs=[0.5, 0.9]), dict(C_end=1.4, integrator="exact")),
-    "float32": (10, dict(mu=1.0, tau=0.01, Cs=0.5), dict(C_end=1.4, dtype="float32")),
+    "tiny_tau": (10, dict(mu=1.0, tau=[1e-6, 0.3], Cs=[0.5, 0.9]), dict(C_end=1.4, dt_max=2e-3)),
+    "exact": (10, dict(mu=1.0, tau=[0.002, 0.3], Cs=[0.5, 0.9]), dict(C_end=1.4, integrator="exact", dt_max=2e-3)),
+    "float32": (10, dict(mu=1.0, tau=0.01, Cs=0.5), dict(C_end=1.4, dtype="float32", dt_max=2e-3)),
     # ten layers: the calm ones run ahead together, each to its own first step that is not calm
     "wide": (8, dict(mu=1.0, tau=[0.01, 0.1] * 5, Cs=[0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 2.0, math.inf]),
-             dict(C_end=1.3, snapshots=(0.9,))),
+             dict(C_end=1.3, snapshots=(0.9,), dt_max=2e-3)),
     # no layer can slip (the loop then leaves w as it is) and dt grows from a small start
     "sticky": (10, dict(mu=[1.0, 2.0], tau=0.05, Cs=math.inf), dict(C_end=1.3, dt_max=2e-3, dt_growth=1.5)),
 }
@@ -82,8 +83,14 @@ def test_running_ahead_gives_the_loops_run(name, monkeypatch):
 def test_a_layer_runs_ahead_as_it_would_alone(monkeypatch):
     """Batch invariance holds with the calm steps taken ahead: each layer alone equals its row."""
     n, lay, s = SCENES["mixed"]
+    s = dict(s, C_end=1.4, snapshots=(0.4, 1.0, 1.4))      # every layer has cracked by then
     lat = tc.make_lattice("random", n, 10.0, 0.5, 0)
+    taken = []
+    real = ahead.run_ahead
+    monkeypatch.setattr(ahead, "run_ahead", lambda *a, **k: taken.append(real(*a, **k)) or taken[-1])
     both = tc.simulate(lat, tc.Layers.of(**lay), tc.Settings(**s))
+    assert sum(int(t.taken.sum()) for t in taken) > int(both.state.steps.sum()) / 4
+    assert (both.n_broken > 0).all()
     for b in range(4):
         one = tc.simulate(lat, tc.Layers.of(*(lay[k][b] for k in ("mu", "tau", "Cs"))), tc.Settings(**s))
         assert torch.equal(one.state.u[0], both.state.u[b]) and torch.equal(one.state.e1[0], both.state.e1[b])

@@ -34,7 +34,9 @@ def _cli(*args, fault: str | None = None, **kw):
 
 
 @pytest.mark.parametrize("solver", [
-    pytest.param(b, marks=pytest.mark.skipif(not solvers.installed(b), reason=f"{b} not installed"))
+    # cholespy's factor sits in the same Woodbury update as superlu's: its replay runs in the slow phase
+    pytest.param(b, marks=[pytest.mark.skipif(not solvers.installed(b), reason=f"{b} not installed")]
+                 + ([pytest.mark.slow] if b == "cholespy" else []))
     for b in ("superlu", "cholespy", "cholmod")])
 @pytest.mark.parametrize("solve", ["direct", "cg"])
 def test_simulate_stopped_and_continued_is_the_same_run(solver, solve):
@@ -124,6 +126,7 @@ def test_killed_four_times_then_resumed_is_byte_identical(sweep):
     assert man["resumes"][0]["stale_lock"].startswith("writer pid")
 
 
+@pytest.mark.slow
 def test_killed_while_finishing_is_not_complete_and_resumes_byte_identical(sweep, tmp_path):
     """SIGKILL after the last chunk, before the dataset's tables and the last manifest are
     written: the directory must not say complete (it said so before the dataset was written),

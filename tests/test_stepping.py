@@ -8,7 +8,8 @@ import torch
 
 import torchcrack as tc
 
-SETTINGS = tc.Settings(C_end=1.4, snapshots=(0.5, 1.2, 1.4))
+# dt_max twice the default: half the steps, every property below still exercised (each layer cracks)
+SETTINGS = tc.Settings(C_end=1.4, snapshots=(0.5, 1.2, 1.4), dt_max=2e-3)
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +93,8 @@ def test_batch_invariance(lat, batch):
 
 
 def test_batch_invariance_float32(lat):
-    s = tc.Settings(C_end=1.2, dtype="float32", cg_tol=1e-5)
+    # dt_max twice the default: half the steps, the same invariance to check (three layers still crack)
+    s = tc.Settings(C_end=1.2, dtype="float32", cg_tol=1e-5, dt_max=2e-3)
     both = tc.simulate(lat, tc.Layers.of(*zip(*PARAMS)), s)
     assert (both.n_broken > 0).sum() >= 3 and both.state.u.dtype == torch.float32
     for m, p in enumerate(PARAMS):
@@ -107,9 +109,17 @@ def test_same_inputs_same_outputs(lat, batch):
 
 
 def test_preconditioners_agree(lat):
+    """Factor and Jacobi CG give the same cracks and fields through the first 47 breaks.
+
+    Both continue one state of the calm stretch (C = 1.1, nothing broken yet: first break at
+    1.176): before it the solves are of a smooth, uncracked field, and Jacobi's many iterations
+    there took most of this test's time."""
     layers = tc.Layers.of(1.0, 0.01, 0.5)
-    a = tc.simulate(lat, layers, tc.Settings(C_end=1.4, preconditioner="factor", cg_tol=1e-9))
-    b = tc.simulate(lat, layers, tc.Settings(C_end=1.4, preconditioner="jacobi", cg_tol=1e-9))
+    calm = tc.simulate(lat, layers, tc.Settings(C_end=1.1, cg_tol=1e-9)).state
+    assert int(calm.n_broken[0]) == 0
+    a = tc.simulate(lat, layers, tc.Settings(C_end=1.25, preconditioner="factor", cg_tol=1e-9), state=calm)
+    b = tc.simulate(lat, layers, tc.Settings(C_end=1.25, preconditioner="jacobi", cg_tol=1e-9), state=calm)
+    assert int(a.n_broken[0]) >= 40 and np.median(b.series["cg_iters"]) > 10     # Jacobi did iterate
     assert torch.equal(a.state.alive, b.state.alive)
     torch.testing.assert_close(a.state.u, b.state.u, rtol=1e-6, atol=1e-8)
 
