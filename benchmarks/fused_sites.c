@@ -73,3 +73,44 @@ void slip_relax(int64_t B, int64_t N,
         }
     }
 }
+
+/* The per-triangle half, for the same benchmark: the strain product S X (scipy's CSR kernel sums
+ * each row from 0 in its stored order), e1 from the modes as torchcrack.energy.e1 computes it, and
+ * the candidates e1 >= threshold among live triangles (torchcrack.breaking.candidates).
+ * X: (2N, B) contiguous; S: (3M, 2N) CSR, rows m, M + m, 2M + m the modes a, b, c of triangle m;
+ * alive, e1, cand: (B, M) contiguous. */
+void strain_e1(int64_t M, int64_t B, const int32_t *indptr, const int32_t *indices, const double *data,
+               const double *X, const double *C, const double *mu, const uint8_t *alive,
+               double half_kappa, double threshold, double *e1, uint8_t *cand)
+{
+    double mode[3][B];      /* a row's sums for every layer: stored entries outer, layers inner, as scipy */
+    for (int64_t m = 0; m < M; m++) {
+        for (int q = 0; q < 3; q++) {
+            const int64_t row = q * M + m;
+            if (B == 1) {       /* one layer: a plain dot product, no inner loop */
+                double y = 0.0;
+                for (int32_t jj = indptr[row]; jj < indptr[row + 1]; jj++)
+                    y += data[jj] * X[indices[jj]];
+                mode[q][0] = y;
+                continue;
+            }
+            for (int64_t b = 0; b < B; b++)
+                mode[q][b] = 0.0;
+            for (int32_t jj = indptr[row]; jj < indptr[row + 1]; jj++) {
+                const double a = data[jj], *x = X + (int64_t)indices[jj] * B;
+                for (int64_t b = 0; b < B; b++)
+                    mode[q][b] += a * x[b];
+            }
+        }
+        for (int64_t b = 0; b < B; b++) {
+            double vol = mode[0][b] + C[b];
+            vol = vol * vol;
+            vol = vol * half_kappa;
+            double shear = mode[1][b] * mode[1][b];
+            shear = shear + mode[2][b] * mode[2][b];
+            const double e = vol + (0.5 * mu[b]) * shear;
+            e1[b * M + m] = e;
+            cand[b * M + m] = (uint8_t)(alive[b * M + m] && e >= threshold);
+        }
+    }
+}

@@ -1,4 +1,4 @@
-"""Would a compiled kernel pay? The trial's per-site work in C against torch, bit for bit the same.
+"""Would a compiled kernel pay? A trial's per-site and per-triangle work in C against torch, bit for bit the same.
 
     OMP_NUM_THREADS=1 python benchmarks/fused_sites.py
 
@@ -9,7 +9,10 @@ the sites, with the same operations in the same order. The script compiles it wi
 output bit for bit (sign bits included) against the torch code on inputs in the solver's layout
 (about 60 % of the sites slipping, one layer with phi = 1), and prints microseconds per call, best of 7
 repeats of 100 calls with the arrays hot, at n = 100 (11,600 sites, B = 1) and n = 40 (1,880 sites,
-B = 16). Results: docs/performance.md, "A compiled per-site kernel, measured (round nine)".
+B = 16). The same for the per-triangle work on the Fig. 7 lattices of those sizes: the strain product
+with S (scipy's CSR kernel, each row summed from 0 in stored order), ``energy.e1`` and
+``breaking.candidates`` in one loop over the triangles. Results: docs/performance.md, "A compiled
+per-site kernel, measured (round nine)".
 """
 import ctypes
 import math
@@ -20,16 +23,18 @@ import tempfile
 import timeit
 from pathlib import Path
 
+import numpy as np
 import torch
 
-from torchcrack import relaxation, slip
-from torchcrack.operator import K2, sites
+from torchcrack import breaking, energy, make_lattice, relaxation, slip
+from torchcrack.bench.speed import FULL
+from torchcrack.operator import K2, KAPPA, build, sites
 
 SOURCE = Path(__file__).with_suffix(".c")
 _i64, _ptr = ctypes.c_int64, ctypes.c_void_p
 
 
-def build(flags: list[str], where: Path):
+def compile_kernel(flags: list[str], where: Path):
     out = where / f"fused{len(list(where.iterdir()))}.so"
     subprocess.run([shutil.which("cc") or "gcc", *flags, "-ffp-contract=off", "-fno-fast-math", "-shared", "-fPIC",
                     str(SOURCE), "-o", str(out), "-lm"], check=True)
@@ -37,6 +42,8 @@ def build(flags: list[str], where: Path):
     lib.slip_relax.restype = None
     lib.slip_relax.argtypes = [_i64, _i64] + [_ptr, _i64, _i64, _i64] * 4 + \
         [_ptr, _ptr, _ptr, ctypes.c_int, ctypes.c_double, _ptr, _ptr, _ptr, _i64, _i64, _i64, _ptr, _i64, _i64]
+    lib.strain_e1.restype = None
+    lib.strain_e1.argtypes = [_i64, _i64] + [_ptr] * 7 + [ctypes.c_double, ctypes.c_double, _ptr, _ptr]
     return lib
 
 
@@ -63,6 +70,24 @@ def same(a: torch.Tensor, b: torch.Tensor) -> bool:
     return torch.equal(a, b) and (a.dtype == torch.bool or torch.equal(torch.signbit(a), torch.signbit(b)))
 
 
+def per_triangle(lib, op, X, C, mu, alive, csr):
+    """The kernel's (e1, candidates) from the solver block X (2N, B)."""
+    B, M = X.shape[1], op.n_triangles
+    e1, cand = torch.empty(B, M, dtype=X.dtype), torch.empty(B, M, dtype=torch.bool)
+    lib.strain_e1(M, B, *(a.ctypes.data for a in csr), X.data_ptr(), C.data_ptr(), mu.data_ptr(), alive.data_ptr(),
+                  0.5 * KAPPA, breaking.THRESHOLD, e1.data_ptr(), cand.data_ptr())
+    return e1, cand
+
+
+def per_triangle_reference(op, X, C, mu, alive):
+    e1 = energy.e1(op.strain(X), C, mu)
+    return e1, breaking.candidates(e1, alive)
+
+
+def us(f) -> float:
+    return min(timeit.repeat(f, number=100, repeat=7)) * 1e4
+
+
 def main() -> None:
     torch.set_num_threads(1)
     flags = [["-O2"]]
@@ -70,10 +95,13 @@ def main() -> None:
     if " avx2" in cpu and " fma" in cpu:
         flags.append(["-O3", "-mavx2", "-mfma"])
     g = torch.Generator().manual_seed(0)
-    print("| n | sites | B | torch us | " + " | ".join(" ".join(f) + " us" for f in flags) + " |")
-    print("|---|---|---|---|" + "---|" * len(flags))
+    head = "| torch us | " + " | ".join(" ".join(f) + " us" for f in flags) + " |"
+    rule = "|---|---|---|---|" + "---|" * len(flags)
     with tempfile.TemporaryDirectory() as tmp:
-        libs = [build(f, Path(tmp)) for f in flags]
+        libs = [compile_kernel(f, Path(tmp)) for f in flags]
+        print("per site: slip.project, then relaxation.relax of u and w\n")
+        print("| n | sites | B " + head)
+        print(rule)
         for n, N, B in ((100, 11_600, 1), (40, 1_880, 16)):
             U = sites(0.5 * torch.randn(2 * N, B, generator=g, dtype=torch.float64))   # as the solve leaves it
             W, u, w = (sites(torch.randn(2 * N, B, generator=g, dtype=torch.float64)) for _ in range(3))
@@ -83,17 +111,34 @@ def main() -> None:
             Cs[-1] = math.inf if B > 1 else Cs[-1]
             phi = torch.full((B,), 0.1, dtype=torch.float64)
             phi[0] = 1.0 if B > 1 else phi[0]
-            limit = Cs * math.sqrt(1.0 / K2)
+            limit = Cs * math.sqrt(KAPPA / K2)
             ref = reference(U, W, u, w, area, Cs, phi)
-            cells = [min(timeit.repeat(lambda: reference(U, W, u, w, area, Cs, phi), number=100, repeat=7)) * 1e4]
+            cells = [us(lambda: reference(U, W, u, w, area, Cs, phi))]
             for lib in libs:
-                got = fused(lib, U, W, u, w, area, limit, phi)
-                if not all(same(a, b) for a, b in zip(ref, got)):
-                    sys.exit(f"n = {n}, B = {B}: the kernel does not give the torch code's bits")
-                cells.append(min(timeit.repeat(lambda: fused(lib, U, W, u, w, area, limit, phi), number=100,
-                                               repeat=7)) * 1e4)
+                if not all(same(a, b) for a, b in zip(ref, fused(lib, U, W, u, w, area, limit, phi))):
+                    sys.exit(f"per site, n = {n}, B = {B}: the kernel does not give the torch code's bits")
+                cells.append(us(lambda: fused(lib, U, W, u, w, area, limit, phi)))
             print(f"| {n} | {N:,} | {B} | " + " | ".join(f"{c:.0f}" for c in cells) + " |")
-    print("every output bit for bit the torch code's")
+        print("\nper triangle: the strain product, energy.e1, breaking.candidates\n")
+        print("| n | triangles | B " + head)
+        print(rule)
+        for n, B in ((100, 1), (40, 16)):
+            op = build(make_lattice("random", n, FULL.L, 0.5, 0))
+            S = op.S
+            csr = (S.crow_indices().numpy().astype(np.int32), S.col_indices().numpy().astype(np.int32),
+                   np.ascontiguousarray(S.values().numpy()))
+            X = 0.05 * torch.randn(op.n_unknowns, B, generator=g, dtype=torch.float64)
+            C = torch.full((B,), 1.2, dtype=torch.float64)
+            mu = torch.linspace(0.5, 1.5, B, dtype=torch.float64)
+            alive = torch.rand(B, op.n_triangles, generator=g) < 0.95
+            ref = per_triangle_reference(op, X, C, mu, alive)
+            cells = [us(lambda: per_triangle_reference(op, X, C, mu, alive))]
+            for lib in libs:
+                if not all(same(a, b) for a, b in zip(ref, per_triangle(lib, op, X, C, mu, alive, csr))):
+                    sys.exit(f"per triangle, n = {n}, B = {B}: the kernel does not give the torch code's bits")
+                cells.append(us(lambda: per_triangle(lib, op, X, C, mu, alive, csr)))
+            print(f"| {n} | {op.n_triangles:,} | {B} | " + " | ".join(f"{c:.0f}" for c in cells) + " |")
+    print("\nevery output bit for bit the torch code's")
 
 
 if __name__ == "__main__":
