@@ -36,7 +36,10 @@ _i64, _ptr = ctypes.c_int64, ctypes.c_void_p
 
 def compile_kernel(flags: list[str], where: Path):
     out = where / f"fused{len(list(where.iterdir()))}.so"
-    subprocess.run([shutil.which("cc") or "gcc", *flags, "-ffp-contract=off", "-fno-fast-math", "-shared", "-fPIC",
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        sys.exit("fused_sites: no C compiler (cc or gcc) on PATH")
+    subprocess.run([cc, *flags, "-ffp-contract=off", "-fno-fast-math", "-shared", "-fPIC",
                     str(SOURCE), "-o", str(out), "-lm"], check=True)
     lib = ctypes.CDLL(str(out))
     lib.slip_relax.restype = None
