@@ -9,7 +9,6 @@ tensors' numpy views (euler only: dt / tau, 1 where tau = 0; bit for bit the sam
 whether a lighter library call helps where the caches are cold.
 Results: docs/performance.md, "The Fig. 7 target side by side with the code the issue was filed against".
 """
-import dataclasses
 import sys
 import time
 import timeit
@@ -18,10 +17,8 @@ import warnings
 import numpy as np
 import torch
 
-import torchcrack as tc
 from torchcrack import relaxation
-from torchcrack.bench import speed
-from torchcrack.operator import build
+from trial_window import cracking, window
 
 original = relaxation.factor
 
@@ -51,12 +48,9 @@ def main(argv: list[str]) -> None:
             spent[1] += 1
 
     relaxation.factor = timed
-    p = dataclasses.replace(speed.FULL, passes=100)
-    lat = tc.make_lattice("random", n, p.L, 0.5, 0)
-    op = build(lat)
-    _, crack = speed.warm_states(lat, op, p)
+    op, crack, p = cracking(n, 100)
     spent[:] = [0.0, 0]
-    w = speed.window(op, tc.Layers.of([p.mu], p.tau, p.Cs), crack, p)
+    w = window(op, crack, p, 1)
     dt, tau = torch.tensor([1e-3], dtype=torch.float64), torch.tensor([0.01], dtype=torch.float64)
     hot = min(timeit.repeat(lambda: f(dt, tau, "euler"), number=1000, repeat=5)) * 1e3
     print(f"{which}: {spent[0] / spent[1] * 1e6:.1f} us per call in the window ({spent[1]} calls, "

@@ -7,7 +7,8 @@
 the sites, with the same operations in the same order. The script compiles it with the system's ``cc``
 (``-O2``, and ``-O3 -mavx2 -mfma`` where the CPU has both; always ``-ffp-contract=off``), checks every
 output bit for bit (sign bits included) against the torch code on inputs in the solver's layout
-(about 60 % of the sites slipping, one layer with phi = 1), and prints microseconds per call, best of 7
+(random U and W: about three quarters of the sites slipping, the share printed; with B > 1 one layer
+at phi = 1 and one that cannot slip), and prints microseconds per call, best of 7
 repeats of 100 calls with the arrays hot, at n = 100 (11,600 sites, B = 1) and n = 40 (1,880 sites,
 B = 16). The same for the per-triangle work on the Fig. 7 lattices of those sizes: the strain product
 with S (scipy's CSR kernel, each row summed from 0 in stored order), ``energy.e1`` and
@@ -121,7 +122,8 @@ def main() -> None:
                 if not all(same(a, b) for a, b in zip(ref, fused(lib, U, W, u, w, area, limit, phi))):
                     sys.exit(f"per site, n = {n}, B = {B}: the kernel does not give the torch code's bits")
                 cells.append(us(lambda: fused(lib, U, W, u, w, area, limit, phi)))
-            print(f"| {n} | {N:,} | {B} | " + " | ".join(f"{c:.0f}" for c in cells) + " |")
+            print(f"| {n} | {N:,} | {B} | " + " | ".join(f"{c:.0f}" for c in cells)
+                  + f" |   ({float(ref[3].float().mean()):.0%} of the sites slipping)")
         print("\nper triangle: the strain product, energy.e1, breaking.candidates\n")
         print("| n | triangles | B " + head)
         print(rule)

@@ -1,24 +1,21 @@
-"""Torch calls per trial in a cracking window, counted by the torchcrack source line that makes them.
+"""Torch calls per pass of the loop in a cracking window, counted by the torchcrack source line that makes them.
 
     OMP_NUM_THREADS=1 python benchmarks/torch_calls.py [N] [B] [STEPS] [LINES]     # defaults: 100 1 30 30
 
 The window is :func:`torchcrack.bench.speed.window` from the bench's cracking state (B identical
 layers, STEPS accepted steps per layer). A ``TorchFunctionMode`` counts every torch function, method
-and operator call made from torchcrack's code: the fixed cost per trial that does not shrink with the
-lattice. Prints calls per trial by file, then the LINES busiest lines.
+and operator call made from torchcrack's code: the fixed cost per pass of the loop (a trial of every
+layer) that does not shrink with the lattice. Prints calls per pass by file, then the LINES busiest lines.
 Results: docs/performance.md, "The Fig. 7 target side by side with the code the issue was filed against".
 """
 import collections
-import dataclasses
 import sys
 import warnings
 
 import torch
 from torch.overrides import TorchFunctionMode
 
-import torchcrack as tc
-from torchcrack.bench import speed
-from torchcrack.operator import build
+from trial_window import cracking, window
 
 
 class Count(TorchFunctionMode):
@@ -40,15 +37,13 @@ def main(argv: list[str]) -> None:
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")
     n, B, steps, lines = (int(argv[i]) if len(argv) > i else d for i, d in ((1, 100), (2, 1), (3, 30), (4, 30)))
-    p = dataclasses.replace(speed.FULL, passes=steps)
-    lat = tc.make_lattice("random", n, p.L, 0.5, 0)
-    op = build(lat)
-    _, crack = speed.warm_states(lat, op, p)
+    op, crack, p = cracking(n, steps)
     count = Count()
     with count:
-        w = speed.window(op, tc.Layers.of([p.mu] * B, p.tau, p.Cs), speed.repeat(crack, B), p)
-    trials = w["solves"] / B
-    print(f"n = {n}, B = {B}: {trials:.0f} trials per layer, {sum(count.calls.values()) / trials:.0f} torch calls per trial")
+        w = window(op, crack, p, B)
+    trials = w["solves"] / B       # per layer: one pass of the loop makes a trial of every layer
+    print(f"n = {n}, B = {B}: {trials:.0f} trials per layer, {sum(count.calls.values()) / trials:.0f} torch calls "
+          "per pass (a trial of each layer)")
     by_file = collections.Counter()
     for k, v in count.calls.items():
         by_file[k.split(":")[0]] += v

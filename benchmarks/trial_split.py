@@ -12,17 +12,14 @@ it calls ("trial (all)" holds solve, slip and relax; "update (all)" holds downda
 window's wall time per layer-trial (its own clock), "total" the process time of the call, setup included.
 """
 import collections
-import dataclasses
 import sys
 import time
 import warnings
 
 import torch
 
-import torchcrack as tc
 from torchcrack import operator, precond, stepping
-from torchcrack.bench import speed
-from torchcrack.operator import build
+from trial_window import cracking, window
 
 clock = time.process_time
 acc: dict = collections.defaultdict(float)
@@ -53,15 +50,11 @@ def main(argv: list[str]) -> None:
                              (stepping, "_interpolate", "retry dt"), (stepping.MemoryRecorder, "rows", "rec.rows")]:
         wrap(owner, name, key)
     stepping.LOCATE["interpolation"] = stepping._interpolate      # the dict holds the function itself
-    p = dataclasses.replace(speed.FULL, passes=steps)
-    lat = tc.make_lattice("random", n, p.L, 0.5, 0)
-    op = build(lat)
-    _, crack = speed.warm_states(lat, op, p)
+    op, crack, p = cracking(n, steps)
     for B in Bs:
-        st = speed.repeat(crack, B)
         acc.clear()
         t = clock()
-        w = speed.window(op, tc.Layers.of([p.mu] * B, p.tau, p.Cs), st, p)
+        w = window(op, crack, p, B)
         total = clock() - t
         trials = w["solves"]
         print(f"n={n} B={B} trials={trials} total {total * 1e3 / trials:.3f} ms/layer-trial "

@@ -23,7 +23,7 @@ def main(argv: list[str]) -> None:
     lat = make_lattice("random", n, versus.FULL["L"], 0.5, 0)
     pr = cProfile.Profile()
     pr.enable()
-    r = simulate(lat, Layers.of(1.0, 0.01, 0.5), Settings(C_end=C_end))
+    r = simulate(lat, Layers.of(versus.SCENE["mu"], versus.SCENE["tau"], versus.SCENE["Cs"]), Settings(C_end=C_end))
     pr.disable()
     print(f"{len(r.series['C'])} accepted steps, {r.solves} trials, {int(r.n_broken[0])} broken at C = {C_end:g}")
     pstats.Stats(pr).sort_stats("tottime").print_stats(lines)
