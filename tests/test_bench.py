@@ -249,13 +249,19 @@ def test_calm_target_lines_name_the_bounded_cases_with_their_verdicts():
     assert "n = 40, B = 16" in lines[1] and "NOT met: at most 0.5x" in lines[1]
 
 
-@pytest.mark.skipif(not __import__("torchcrack").solvers.installed("cholmod"), reason="the plain step needs CHOLMOD")
 def test_calm_vs_plain_times_a_calm_window_against_the_plain_step():
+    from torchcrack import solvers
     from torchcrack.bench import calm
     rows = calm.calm_vs_plain(ns=(10,), batches=(1, 4), reps=1, steps=200, say=lambda *_: None)
     assert [(r["n"], r["batch"]) for r in rows] == [(10, 1), (10, 4)]
     for r in rows:
         assert r["calm_ms"] > 0 and (math.isnan(r["plain_ms"]) or r["plain_ms"] > 0)
+        # CHOLMOD's plain step beside splu's where scikit-sparse imports, NaN where it does not
+        assert math.isnan(r["symmetric_ms"]) or r["symmetric_ms"] > 0
+        if solvers.installed("cholmod"):
+            assert math.isnan(r["cholmod_ms"]) or r["cholmod_ms"] > 0
+        else:
+            assert math.isnan(r["cholmod_ms"]) and math.isnan(r["cholmod_ratio"])
     # a busy machine can time the plain step's difference at <= 0: then no verdict (NaN, "not measured")
     timed = math.isfinite(rows[0]["plain_ms"])
     assert rows[0]["met"] == ((rows[0]["ratio"] <= 1.5) if timed else None) and rows[1]["met"] is None

@@ -5,11 +5,12 @@ import pytest
 import torch
 
 import torchcrack as tc
+from torchcrack import solvers
 from torchcrack.bench import expert
 from torchcrack.operator import build
 from torchcrack.stiffness import assemble
 
-pytest.importorskip("sksparse.cholmod")
+needs_cholmod = pytest.mark.skipif(not solvers.installed("cholmod"), reason="scikit-sparse (CHOLMOD) not installed")
 
 
 @pytest.fixture(scope="module")
@@ -25,6 +26,7 @@ def test_expert_stiffness_equals_torchcrack_assembly(lat):
         assert abs(Ke - Kt).max() <= 1e-12 * abs(Kt).max()
 
 
+@needs_cholmod
 def test_expert_first_solve_equals_torchcrack(lat):
     """One step from C = 0: U = K^-1 f and u = (dt/tau) U agree to rounding."""
     e = expert.simulate(lat, 0.5, 0.02, 0.3, C_end=1e-3)
@@ -36,17 +38,22 @@ def test_expert_first_solve_equals_torchcrack(lat):
     assert e.steps == 1 and e.solves == 1
 
 
-@pytest.mark.parametrize("locate, Cs", [("interpolation", 0.5), ("bisection", float("inf"))])
-def test_expert_run_follows_torchcrack_break_for_break(locate, Cs):
-    """n = 16 through the first cracks (slip, rejected trials, retries, downdates): the same steps,
-    the same triangles removed in the same order, the same first-break C and energy series.
-    torchcrack solves to cg_tol = 1e-13 here: at its default 1e-6 its U differs from the exact
+@pytest.mark.parametrize("locate, Cs, factor", [
+    pytest.param("interpolation", 0.5, "cholmod", marks=needs_cholmod),
+    pytest.param("bisection", float("inf"), "cholmod", marks=needs_cholmod),
+    ("interpolation", 0.5, "splu"), ("bisection", 0.5, "splu-symmetric")])
+def test_expert_run_follows_torchcrack_break_for_break(locate, Cs, factor):
+    """n = 16 through the first cracks (slip, rejected trials, retries, downdates or, with splu,
+    refactors): the same steps, the same triangles removed in the same order, the same first-break
+    C and energy series. torchcrack solves to cg_tol = 1e-13 here (CHOLMOD against the expert's
+    CHOLMOD, SuperLU against its splu): at its default 1e-6 its U differs from the exact
     solve by up to that residual, enough to move a retry dt by ~1e-7 and branch the pattern."""
     lat = tc.make_lattice("random", 16, 10.0, 0.5, 0)
-    e = expert.simulate(lat, 1.0, 0.01, Cs, C_end=1.3, locate=locate)
+    e = expert.simulate(lat, 1.0, 0.01, Cs, C_end=1.3, locate=locate, factor=factor)
     rec = tc.MemoryRecorder()
+    solver = "superlu" if factor.startswith("splu") else factor
     r = tc.simulate(lat, tc.Layers.of(1.0, 0.01, Cs),
-                    tc.Settings(C_end=1.3, solver="cholmod", cg_tol=1e-13, locate=locate), recorder=rec)
+                    tc.Settings(C_end=1.3, solver=solver, cg_tol=1e-13, locate=locate), recorder=rec)
     s = rec.series()
     assert e.n_broken > 20 and s["rejected"].sum() > 0          # cracks, and trials retried
     assert e.steps == len(s["C"]) and e.solves == r.solves
@@ -57,6 +64,11 @@ def test_expert_run_follows_torchcrack_break_for_break(locate, Cs):
     np.testing.assert_array_equal(e.series["n_slip"], s["n_slip"])
     np.testing.assert_allclose(e.series["energy"], s["energy"], rtol=1e-8)
     np.testing.assert_allclose(e.w, r.state.w[0].numpy(), rtol=0, atol=1e-9)
+
+
+def test_expert_rejects_an_unknown_factor(lat):
+    with pytest.raises(ValueError, match="factor must be one of cholmod, splu, splu-symmetric, got 'lu'"):
+        expert.simulate(lat, C_end=0.01, factor="lu")
 
 
 def test_expert_rejects_tau_zero(lat):
@@ -70,6 +82,7 @@ def test_expert_rejects_non_positive_parameters(lat, key):
         expert.simulate(lat, **{key: 0.0})
 
 
+@needs_cholmod
 def test_agreement_reports_no_branch_when_both_codes_agree_and_a_branch_when_they_do_not():
     """versus.agreement, whose numbers docs/performance.md quotes: at a tight CG tolerance the two
     codes are the same run (no branch step, equal counts); at a loose one they part somewhere."""
@@ -82,6 +95,7 @@ def test_agreement_reports_no_branch_when_both_codes_agree_and_a_branch_when_the
     assert loose["branch_step"] is not None and loose["branch_step"] < loose["steps"][0]
 
 
+@needs_cholmod
 @pytest.mark.slow      # end to end, long: in .ci/run's slow phase (the default suite stays short)
 def test_batch_vs_alone_checks_each_sampled_layer_against_its_batch_row(monkeypatch):
     """backends.batch_vs_alone's 'bit for bit' column: True for the real batch, False once a
@@ -94,6 +108,7 @@ def test_batch_vs_alone_checks_each_sampled_layer_against_its_batch_row(monkeypa
     assert backends.batch_vs_alone(**kw)[0]["bitwise"] is False
 
 
+@needs_cholmod
 def test_bench_expert_pairs_is_checked(capsys):
     """--pairs belongs to 'bench expert' and must be >= 1 (exit 2 with that one-line error, nothing run)."""
     from torchcrack import cli
@@ -103,6 +118,7 @@ def test_bench_expert_pairs_is_checked(capsys):
     assert "--pairs must be an integer >= 1, got 0" in capsys.readouterr().err
 
 
+@needs_cholmod
 @pytest.mark.slow
 def test_bench_expert_quick_end_to_end(tmp_path):
     """`torchcrack bench expert --quick`: both codes run the n = 20 scene to C = 2 in subprocesses and
@@ -118,6 +134,7 @@ def test_bench_expert_quick_end_to_end(tmp_path):
     assert "Target: CPU ratio at most 0.6" in (tmp_path / "expert.md").read_text()
 
 
+@needs_cholmod
 def test_split_counts_what_it_times():
     """versus.split: the torchcrack run's factor solves and products with K are counted (a trial
     that kept its guess makes no solve, so solves < trials; a kept guess needs a product) and so are

@@ -10,7 +10,10 @@ independent implementations against each other.
 - K = S^T diag(T [kappa, mu, mu]) S + diag(k2 V): factored once (simplicial LL^T, CHOLMOD's
   fill-reducing ordering; a supernodal factor is converted to simplicial by the first
   downdate anyway); a broken triangle m is the rank-3 downdate K -= G_m^T D_m G_m
-  (``update_inplace(subtract=True)``), G_m its three strain rows.
+  (``update_inplace(subtract=True)``), G_m its three strain rows. ``factor="splu"`` instead
+  factors with scipy's ``splu`` (its defaults; ``"splu-symmetric"``: the options of torchcrack's
+  SuperLU backend) and refactors at each break: the plain scipy step that issue 10's calm targets
+  are stated against (``torchcrack.bench.calm``).
 - One trial: C += dt; U = K^-1 (k2 V W - C g) (one solve); slip of W (closed form of the
   rule: |U - W| >= Cs sqrt(kappa/k2) moves W along U - W to the threshold); u, w relax
   by the explicit (euler) factor dt/tau; e1 from u at the new C.
@@ -29,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.linalg import splu
 
 THRESHOLD = 0.5     # kappa Cb^2 / 2 in scaled units
 
@@ -105,12 +109,49 @@ def _retry(e1_old, e1_new, cand, dt_try, dt_min, locate):
     return max(min(mid * dt_try, 0.9 * dt_try), dt_min)
 
 
+class _Splu:
+    """K^-1 by scipy's ``splu``, in the factor interface the loop uses. ``symmetric``: False, scipy's
+    defaults (COLAMD, partial pivoting), a plain scipy user's solver; True, the options of
+    torchcrack's SuperLU backend (minimum degree on K + K^T, diagonal pivots, symmetric mode), about
+    half its fill here. No updates: a downdate refactors K - C C^T."""
+
+    def __init__(self, K: sp.csc_matrix, symmetric: bool = False):
+        self.K, self.symmetric = K, symmetric
+        self.lu = self._lu()
+
+    def _lu(self):
+        if not self.symmetric:
+            return splu(self.K)
+        return splu(self.K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+
+    def solve_A(self, b: np.ndarray) -> np.ndarray:
+        return self.lu.solve(b)
+
+    def update_inplace(self, C: sp.csc_matrix, subtract: bool) -> None:
+        self.K = (self.K - C @ C.T if subtract else self.K + C @ C.T).tocsc()
+        self.lu = self._lu()
+
+
+def _factor(K: sp.csc_matrix, name: str):
+    if name.startswith("splu"):
+        return _Splu(K, symmetric=name == "splu-symmetric")
+    from sksparse.cholmod import cholesky
+    return cholesky(K, mode="simplicial")
+
+
+FACTORS = ("cholmod", "splu", "splu-symmetric")
+
+
 def simulate(lattice, mu: float = 1.0, tau: float = 0.01, Cs: float = 0.5, C_end: float = 10.0, *,
              dt_max: float = 1e-3, dt_min: float = 1e-6, dt_growth: float = 2.0,
-             locate: str = "interpolation") -> Run:
+             locate: str = "interpolation", factor: str = "cholmod") -> Run:
     """One layer from C = 0 (undeformed) to C_end. ``lattice``: a :class:`torchcrack.Lattice`
-    (only its points, triangles, tri_area and site_area are read)."""
-    from sksparse.cholmod import cholesky
+    (only its points, triangles, tri_area and site_area are read). ``factor``: ``"cholmod"``
+    (the expert's: one factor, a rank-3 downdate per break), ``"splu"`` (scipy's ``splu`` with
+    its defaults, refactored at each break: the "plain numpy/scipy step" of issue 10's calm
+    targets) or ``"splu-symmetric"`` (``splu`` with the options of torchcrack's SuperLU backend)."""
+    if factor not in FACTORS:
+        raise ValueError(f"expert.simulate: factor must be one of {', '.join(FACTORS)}, got {factor!r}")
     if not tau > 0:
         raise ValueError(f"expert.simulate: tau must be > 0 (no quasi-static cascade here), got {tau!r}")
     for name, v in (("mu", mu), ("Cs", Cs), ("C_end", C_end)):
@@ -122,7 +163,7 @@ def simulate(lattice, mu: float = 1.0, tau: float = 0.01, Cs: float = 0.5, C_end
     md = model(lattice.points, lattice.triangles, lattice.tri_area, lattice.site_area)
     S, T, V = md.S, md.T, md.V
     M, N = len(T), len(V)
-    F = cholesky(md.stiffness(mu), mode="simplicial")
+    F = _factor(md.stiffness(mu), factor)
     g = S[:M].T @ T                       # f = V W - C g: the shrinkage load of the live triangles
     V2 = np.repeat(V, 2)
     wmode = np.stack([T, mu * T, mu * T], 1)                  # (M, 3)

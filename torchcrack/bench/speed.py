@@ -24,9 +24,9 @@ excluded, it is paid once per run) and, for the baselines, solves and factorizat
 Also: rows for the shortcuts (Cs = inf skips slip; tau = 0 is a quasi-static cascade;
 the calm phase before any slip or break, where U is extrapolated exactly and CG needs
 0-1 iterations), and the memory traffic of the sparse products against the stream
-bandwidth of a large numpy copy. Where CHOLMOD imports, issue 10's calm pass against a plain step
-measured beside it (:mod:`torchcrack.bench.calm`: calm.csv and a section; n = 10 and 40 in the
-full mode, a small case in the quick one).
+bandwidth of a large numpy copy. Issue 10's calm pass against a plain step measured beside it
+(:mod:`torchcrack.bench.calm`, splu's plain steps and, where CHOLMOD imports, CHOLMOD's: calm.csv
+and a section; n = 10 and 40 in the full mode, a small case in the quick one).
 
 Output: ``speed.csv`` (:data:`COLUMNS`) and ``speed.md`` in ``out_dir``.
 """
@@ -348,12 +348,10 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, whol
                      window(op, spread_layers(p, B), repeat(calm, B), p)))
     say(f"shortcut calm window, B = {B}: {rows[-1]['ms_per_layer_step']:.2f} ms/layer-step")
     split, factors, whole, batches = _backend_extras(p, states, say, whole_run, quick)
-    # issue 10's calm-pass targets against the expert's plain step (where CHOLMOD imports; a small
-    # case in the quick mode)
-    calm_rows = []
-    if solvers.installed("cholmod"):
-        small = dict(ns=(10,), batches=(1, 4), reps=1, steps=200) if quick else {}
-        calm_rows = calm_pass.calm_vs_plain(say=say, **small)
+    # issue 10's calm-pass targets against the plain step (splu; CHOLMOD's beside it where it
+    # imports; a small case in the quick mode)
+    small = dict(ns=(10,), batches=(1, 4), reps=1, steps=200) if quick else {}
+    calm_rows = calm_pass.calm_vs_plain(say=say, **small)
     total = time.perf_counter() - t_all
     report.write_csv(out / "speed.csv", rows, COLUMNS)
     report.write_csv(out / "backends.csv", back, list(back[0]))
@@ -440,12 +438,18 @@ def _calm_markdown(calm_rows: list[dict]) -> str:
     lines = ["", "## Calm pass against a plain step (issue 10)", "",
              "torchcrack's calm window (steps from C = 0.05, nothing slips or breaks, most of them taken ahead by "
              "`torchcrack.ahead`; the best of the repeats, "
-             "wall ms per layer-trial) against the expert's plain numpy + CHOLMOD step on the same lattice (one "
-             "solve per step; the median of the repeats' differences of two runs), alternating "
+             "wall ms per layer-trial) against the plain step the issue states its targets by: the expert's "
+             "script on the same lattice with scipy's `splu` (its defaults), one solve per step; beside it the "
+             "same script with `splu` in torchcrack's symmetric-mode options and with one CHOLMOD factor, stricter "
+             "bars with no verdict (NaN where scikit-sparse does not import). A plain step is the median of the "
+             "repeats' differences of two runs; alternating "
              "(`torchcrack.bench.calm`; 3 repeats in the full mode, 1 in the quick one).", ""]
     lines += report.md_table(calm_rows, [("n", "n"), ("sites", "sites"), ("batch", "B"), ("calm_ms", "torchcrack ms"),
-                                         ("plain_ms", "plain step ms"), ("ratio", "ratio"), ("bound", "target (at most)"),
-                                         ("met", "met")])
+                                         ("plain_ms", "plain step (splu) ms"), ("ratio", "ratio"),
+                                         ("bound", "target (at most)"), ("met", "met"),
+                                         ("symmetric_ms", "plain step (splu, symmetric) ms"),
+                                         ("symmetric_ratio", "ratio"),
+                                         ("cholmod_ms", "plain step (CHOLMOD) ms"), ("cholmod_ratio", "ratio")])
     return "\n".join(lines) + "\n"
 
 
@@ -504,6 +508,7 @@ def _markdown(p: Plan, rows, traffic, bandwidth, total, quick, whole: list[dict]
               f"An estimate, not a measured run: the calm phase (C < ~1) is about a tenth of the run, the rest is "
               f"the post-crack phase, whose step cost lies between these two."]
     lines += calm_pass.target_lines(list(calm_rows)) or [
-        "- calm-pass targets against a plain step: measured where CHOLMOD imports (the plain step is the expert's "
-        "CHOLMOD script); `python benchmarks/calm_plain.py 10,40 1,16` by CPU time."]
+        "- calm-pass targets against a plain step: not measured in this mode (the quick mode's calm case, n = 10 "
+        "with B = 1 and 4, is bounded only at B = 1 in the full mode's run); "
+        "`python benchmarks/calm_plain.py 10,40 1,16` by CPU time."]
     return "\n".join(lines) + "\n"
