@@ -7,6 +7,7 @@ import torch
 
 import torchcrack as tc
 from torchcrack import ahead, cg, slip, stepping
+from torchcrack.operator import columns
 from torchcrack.stepping import MemoryRecorder
 
 H_MAX = ahead.H_MAX     # as shipped (the runs below set it)
@@ -25,23 +26,29 @@ SCENES = {
              dict(C_end=1.3, snapshots=(0.9,), dt_max=2e-3)),
     # no layer can slip (the loop then leaves w as it is) and dt grows from a small start
     "sticky": (10, dict(mu=[1.0, 2.0], tau=0.05, Cs=math.inf), dict(C_end=1.3, dt_max=2e-3, dt_growth=1.5)),
+    # a low friction threshold: the layer slides on its bottom, its guess kept while every site slips
+    # (those steps run ahead, their slip projection in the chain), beside a layer that cracks
+    "sliding": (10, dict(mu=1.0, tau=[0.01, 0.02], Cs=[0.1, 0.5]), dict(C_end=1.8, dt_max=2e-3)),
 }
 
 
 def _run(name, monkeypatch, h_max):
     n, lay, s = SCENES[name]
     monkeypatch.setattr(ahead, "H_MAX", h_max)
-    taken = []
+    taken, slipping = [], []
     real = ahead.run_ahead
 
     def counted(*a, **k):
         got = real(*a, **k)
         taken.append(int(got.taken.sum()))
+        if got.rows is not None:
+            slipping.append(int((got.rows["n_slip"] > 0).sum()))
         return got
 
     monkeypatch.setattr(ahead, "run_ahead", counted)
     rec = MemoryRecorder()
     r = tc.simulate(tc.make_lattice("random", n, 10.0, 0.5, 0), tc.Layers.of(**lay), tc.Settings(**s), recorder=rec)
+    _run.slipping = sum(slipping)      # steps taken ahead in which some site slipped
     return r, rec, sum(taken)
 
 
@@ -67,6 +74,9 @@ def test_running_ahead_gives_the_loops_run(name, monkeypatch):
     assert none == 0
     steps = int(fast.state.steps.sum())
     assert taken > steps / 4, f"only {taken} of {steps} steps were taken ahead"
+    if name == "sliding":
+        assert _run.slipping > 100, f"only {_run.slipping} slipping steps were taken ahead"
+        assert (fast.n_broken > 0).any()
     assert stepping._same(loop.state, fast.state)
     assert loop.status == fast.status and loop.solves == fast.solves
     for k, v in loop_rec.series().items():
@@ -78,6 +88,26 @@ def test_running_ahead_gives_the_loops_run(name, monkeypatch):
     for m in snaps:
         for k, v in snaps[m].items():
             assert _equal(np.asarray(v), np.asarray(fast_snaps[m][k])), (m, k)
+
+
+@pytest.mark.filterwarnings("ignore::torchcrack.warnings.TorchcrackWarning")
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_slipping_steps_run_ahead_only_without_slip_iters(dtype, monkeypatch):
+    """With slip_iters > 0 a slipping step solves again, which the chain does not: those steps stay the
+    loop's, and the run is the loop's bit for bit; without, slipping steps do run ahead (also in float32)."""
+    n, lay, s = SCENES["sliding"]
+    s = dict(s, C_end=1.2, dtype=dtype)
+    for iters in (0, 1):
+        SCENES["_case"] = (n, lay, dict(s, slip_iters=iters))
+        try:
+            loop, loop_rec, _ = _run("_case", monkeypatch, 0)
+            fast, fast_rec, taken = _run("_case", monkeypatch, H_MAX)
+        finally:
+            del SCENES["_case"]
+        assert taken > 0 and (_run.slipping > 0) == (iters == 0)
+        assert stepping._same(loop.state, fast.state)
+        for k, v in loop_rec.series().items():
+            assert _equal(v, fast_rec.series()[k]), k
 
 
 def test_a_layer_runs_ahead_as_it_would_alone(monkeypatch):
@@ -98,10 +128,9 @@ def test_a_layer_runs_ahead_as_it_would_alone(monkeypatch):
         assert np.array_equal(one.series["energy"], both.series["energy"][mine])
 
 
-def test_the_sure_tests_never_say_more_than_the_exact_ones():
-    """A column the leap takes as calm is one the loop's exact tests would keep: around the thresholds,
-    _surely_kept implies the direct solve's test and _surely_still implies slip.project moves nothing;
-    well inside them both say calm."""
+def test_the_sure_test_never_says_more_than_the_exact_one():
+    """A column the leap takes as kept is one the loop's exact test would keep: around the threshold
+    _surely_kept implies the direct solve's test; well inside it, it says kept."""
     g = torch.Generator().manual_seed(0)
     tol = 1e-6
     near = torch.tensor([1e-13, 1e-11, 1e-10], dtype=torch.float64)          # within the margin of the threshold
@@ -113,19 +142,31 @@ def test_the_sure_tests_never_say_more_than_the_exact_ones():
     sure = ahead._surely_kept(r, b, tol)
     exact = cg.colnorm(r) <= tol * cg.colnorm(b)
     assert bool((exact | ~sure).all()) and bool(sure[scale < 0.99].all()) and not bool(sure[scale > 1].any())
-    # slip: d = U - W of 6 steps x 2 layers, |d| at every site of a column the same, 0.9 to 1.1 of the threshold
-    N, h, e = 300, 6, 2
-    Cs = torch.tensor([0.4, 0.7], dtype=torch.float64).repeat(h)
-    U = torch.randn(h * e, N, 2, generator=g, dtype=torch.float64)
-    W = torch.randn(h * e, N, 2, generator=g, dtype=torch.float64)
-    d = U - W
-    ratio = torch.cat([torch.linspace(0.9, 1.1, 6, dtype=torch.float64), 1 - near, 1 + near])[:, None, None]
-    U = W + d / torch.linalg.vector_norm(d, dim=-1, keepdim=True) * Cs[:, None, None] * ratio
-    cols = (U - W).reshape(h, e, 2 * N).permute(0, 2, 1)                    # (h, 2N, e)
-    sure = ahead._surely_still(cols, Cs)
-    moved = slip.project(U, W, Cs, torch.ones(N, dtype=torch.float64))[1].any(-1)
-    assert bool((~moved | ~sure).all()) and bool(sure[ratio.flatten() < 0.99].all())
-    assert not bool(sure[ratio.flatten() >= 1].any())
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_the_chains_slip_projection_is_slip_project_bit_for_bit(dtype):
+    """ahead._Projection on the solver's column layout against slip.project on sites: the same new W
+    (sign bits included) and the same slipping count per layer, with sites on both sides of the
+    threshold and within a few roundings of it, and one layer in which nothing slips."""
+    from types import SimpleNamespace
+    g = torch.Generator().manual_seed(3)
+    N, e = 300, 3
+    V = (0.5 + torch.rand(N, generator=g, dtype=torch.float64)).to(dtype)
+    Cs = torch.tensor([0.4, 0.7, 5.0], dtype=dtype)
+    W = torch.randn(e, N, 2, generator=g, dtype=torch.float64).to(dtype)
+    d = torch.randn(e, N, 2, generator=g, dtype=torch.float64).to(dtype)
+    near = torch.tensor([1 - 1e-7, 1.0, 1 + 1e-7], dtype=dtype)
+    ratio = torch.cat([torch.linspace(0.5, 1.5, N - 3, dtype=dtype), near])[torch.randperm(N, generator=g)]
+    U = W + d / torch.linalg.vector_norm(d, dim=-1, keepdim=True) * (Cs[:, None, None].clamp(max=1.0) * ratio[:, None])
+    W_ref, slipping = slip.project(U, W, Cs, V)
+    op = SimpleNamespace(site_area=V, n_unknowns=2 * N)
+    proj = ahead._Projection(SimpleNamespace(op=op, layers=SimpleNamespace(Cs=Cs)), torch.arange(e))
+    out, count = np.empty((2 * N, e), dtype=U.numpy().dtype), np.empty(e, dtype=np.int64)
+    got = proj(columns(U).numpy(), columns(W).numpy(), out, count)
+    assert got is out and count.tolist() == slipping.sum(-1).tolist()
+    assert 0 < count[0] < N and count[2] == 0                  # both sides of the threshold; a still layer
+    assert _equal(out, columns(W_ref).numpy())
 
 
 def test_the_margin_widens_with_float32_and_the_length_of_a_sum():

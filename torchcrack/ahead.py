@@ -1,13 +1,13 @@
 """Calm steps taken several at a time, with the loop's own arithmetic.
 
-In a calm stretch of a layer (its extrapolated U passes the solve's test, no site slips, no
-triangle reaches the threshold) a pass of :func:`torchcrack.stepping.simulate` computes, for
-that layer: C + dt, the extrapolated U and its test (one product with K), the slip test, the
-relaxation of u and w, e1 from u, the candidates and the step's energy. Only C, dt, U, its slope,
-u and w chain one step to the next; everything else is per step and per column. So
+In a calm stretch of a layer (its extrapolated U passes the solve's test, no triangle reaches the
+threshold; its sites may slip) a pass of :func:`torchcrack.stepping.simulate` computes, for that
+layer: C + dt, the extrapolated U and its test (one product with K), the slip projection of W,
+the relaxation of u and w, e1 from u, the candidates and the step's energy. Only C, dt, U, its
+slope, W, u and w chain one step to the next; everything else is per step and per column. So
 :func:`run_ahead` takes up to ``h`` steps of the layers that have just made a calm step: the
-chained quantities step by step (a few elementwise operations each), everything else once for
-all h steps, as the h x e columns of one block.
+chained quantities step by step (a few elementwise operations each, and the slip projection),
+everything else once for all h steps, as the h x e columns of one block.
 
 Each operation is the loop's, on the same operands: elementwise operations, products with sparse
 matrices (scipy's kernel sums every column in the same order whatever the block,
@@ -18,12 +18,18 @@ is not calm, which the loop then takes as it always does (``tests/test_ahead.py`
 runs with and without it).
 
 The chain runs in numpy: the same IEEE operations on the same operands, at a fraction of torch's
-cost per call, which at small n is most of a step's. The guess test and the slip test only decide;
-they run as plain sums with a margin, and a step they cannot decide is left to the loop
-(:func:`_surely_kept`, :func:`_surely_still`). The work of steps past a layer's first non-calm one
+cost per call, which at small n is most of a step's; the slip projection's site norm is torch's own
+(:class:`_Projection`). A slipping step counts as calm only with ``slip_iters = 0`` (the default):
+with more, the loop solves again after the slip, which the chain does not. The guess test only
+decides; it runs as plain sums with a margin, and a step it cannot decide is left to the loop
+(:func:`_surely_kept`). The work of steps past a layer's first non-calm one
 is lost, so ``h`` starts from a cheap block and doubles while every layer takes all of its steps
 (:class:`Horizon`); where the block of one step is wide (many layers of a large lattice) a pass is
 memory-bound work that running ahead cannot remove, and no layer runs ahead (MAX_WIDTH).
+
+A layer that slides on its bottom (every site slipping, its guess kept step after step: late in a
+long run on a small lattice) runs ahead too: ``benchmarks/long_run.py`` (n = 10 to C = 100) took
+0.22x the loop's time with slipping steps left to the loop (docs/performance.md, "Long runs").
 """
 from __future__ import annotations
 
@@ -93,8 +99,8 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
     Args:
         relax: the run's :class:`torchcrack.stepping._Relaxation` (operator, parameters, settings,
             stiffness and shrink load).
-        st: the state after an accepted calm step of every layer in E (its guess kept, nothing
-            slipped, no candidate, nothing removed), solved directly (``run.solve = "direct"``)
+        st: the state after an accepted calm step of every layer in E (its guess kept, no
+            candidate, nothing removed; with slip_iters > 0 also nothing slipped), solved directly (``run.solve = "direct"``)
             under the stopping rule "rhs" (the default; under "initial" a guess is kept only with
             a zero residual, and the stepper does not run ahead).
         target: (B,) the next C target of each layer; a step may not reach it (the loop cuts it).
@@ -129,9 +135,14 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
     # (h, 2N, e) buffer (elementwise operations round the same in any layout); the products then
     # take the (2N, h e) block of columns, one copy per quantity
     Uc, dUc, uc, wc, Wc = (columns(x).numpy() for x in (U, dU, u, w, W))
+    # XW[j + 1]: W after step j's slip projection, XW[0] = W before the first (step j's rhs uses XW[j])
     XU, XdU, Xu, Xw = (torch.empty(h, 2 * N, e, dtype=U.dtype) for _ in range(4))
-    nU, ndU, nu, nw = (x.numpy() for x in (XU, XdU, Xu, Xw))
+    XW = torch.empty(h + 1, 2 * N, e, dtype=U.dtype)
+    nU, ndU, nu, nw, nW = (x.numpy() for x in (XU, XdU, Xu, Xw, XW))
+    nW[0] = Wc
+    slips = np.zeros((h, e), dtype=np.int64)          # sites slipping at each step, per layer
     tmp = np.empty_like(Uc)
+    proj = _Projection(relax, E) if relax.any_slip else None
     for j in range(h):
         d, p = dtj[j], phi[j]
         x0 = np.add(Uc, np.multiply(d, dUc, out=tmp), out=nU[j])                   # U + dt dU/dC
@@ -139,28 +150,30 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
         uc = np.add(uc, np.multiply(p, np.subtract(x0, uc, out=tmp), out=tmp), out=nu[j])   # relaxation.relax
         if any_one:
             np.copyto(uc, x0, where=ones[j])
-        if relax.any_slip:
+        if proj is not None:
+            Wc = proj(x0, Wc, nW[j + 1], slips[j])                                  # slip.project
             wc = np.add(wc, np.multiply(p, np.subtract(Wc, wc, out=tmp), out=tmp), out=nw[j])
             if any_one:
                 np.copyto(wc, Wc, where=ones[j])
         else:
             nw[j] = wc
+            nW[j + 1] = Wc
         Uc = x0
-    Cj, dt_state, fits, Wc = torch.from_numpy(Cj), torch.from_numpy(dt_state), torch.from_numpy(fits), torch.from_numpy(Wc)
+    Cj, dt_state, fits = torch.from_numpy(Cj), torch.from_numpy(dt_state), torch.from_numpy(fits)
     hE = h * e
     block = lambda X: X.permute(1, 0, 2).reshape(2 * N, hE)     # (h, 2N, e) -> (2N, h e), column j e + i
     # everything else once, over the h e columns (column j e + i: layer E[i] at its step j + 1)
     rows = E.repeat(h)
     Cst = Cj.reshape(-1)
-    b = (op.spring * Wc)[:, None, :] - Cst.reshape(1, h, e) * relax.load[:, E][:, None, :]   # op.rhs
+    b = op.spring[:, :, None] * XW[:h].permute(1, 0, 2) - Cst.reshape(1, h, e) * relax.load[:, E][:, None, :]  # op.rhs
     b = b.reshape(2 * N, hE)
     alive = st.alive[E]
     everything = torch.arange(hE)
     r = b - relax.stiff.take(rows).bind(alive.repeat(h, 1))(block(XU), everything)
     calm = fits.reshape(-1).clone()
     calm &= _surely_kept(r, b, s.cg_tol)
-    if relax.any_slip:
-        calm &= _surely_still(XU - Wc, lay.Cs[rows])
+    if relax.any_slip and relax.settings.slip_iters:      # a slipping step solves again: the loop's to take
+        calm &= torch.from_numpy(slips.reshape(-1) == 0)
     e1 = energy.e1(op.strain(block(Xu)), Cst, lay.mu[rows])                                    # (h e, M)
     calm &= ~breaking.candidates(e1.reshape(h, e, -1), alive).any(-1).reshape(-1)
     # a layer's steps up to its first that is not calm
@@ -176,6 +189,7 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
     pick = lambda new, old: old.index_copy(0, A, new)
     new = st.set(C=pick(Cst[last], st.C), U=pick(as_sites(XU), st.U), u=pick(as_sites(Xu), st.u),
                  w=pick(as_sites(Xw), st.w), dUdC=pick(as_sites(XdU), st.dUdC), e1=pick(e1[last], st.e1),
+                 W=pick(as_sites(XW[1:]), st.W),
                  dt=pick(dt_state.reshape(-1)[last], st.dt),
                  steps=st.steps.index_add(0, A, taken[moved]))
     keep = torch.nonzero((torch.arange(h)[:, None] < taken[None, :]).reshape(-1)).flatten()
@@ -186,10 +200,43 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
     energies = at(energies)
     step = (st.steps[E][None, :] + torch.arange(1, h + 1)[:, None]).reshape(-1)
     zeros = np.zeros(len(keep), dtype=np.int64)
+    n_slip = torch.from_numpy(slips.reshape(-1))
     table = {"member": at(rows).numpy(), "step": at(step).numpy(), "C": at(Cst).numpy(),
              "dt": at(dts.reshape(-1)).numpy(), "energy": energies.numpy(),
-             "n_broken": at(st.n_broken[rows]).numpy(), "n_slip": zeros, "cg_iters": zeros, "rejected": zeros}
+             "n_broken": at(st.n_broken[rows]).numpy(), "n_slip": at(n_slip).numpy(), "cg_iters": zeros,
+             "rejected": zeros}
     return Ahead(taken=taken, state=new, rows=table)
+
+
+class _Projection:
+    """:func:`torchcrack.slip.project` of the layers E, one step of the chain at a time, in the
+    solver's column layout (2N, e): the same operations on the same operands. The site norm is
+    torch's own ``vector_norm`` on the same contiguous (e, N, 2) array as the loop's (it rounds with
+    an fma that numpy has no equivalent of); everything else is elementwise in numpy."""
+
+    def __init__(self, relax, E: torch.Tensor):
+        op = relax.op
+        self.e, self.N = len(E), op.n_unknowns // 2
+        kv = (K2 * op.site_area).numpy()
+        self.kv = np.repeat(kv, 2)[:, None]                                # k2 V per coordinate, (2N, 1)
+        self.limit = (relax.layers.Cs[E] * math.sqrt(KAPPA / K2)).numpy()   # (e,), as slip.project's
+        self.tiny = torch.finfo(relax.op.site_area.dtype).tiny
+
+    def __call__(self, U: np.ndarray, W: np.ndarray, out: np.ndarray, count: np.ndarray) -> np.ndarray:
+        """W after the slip of the step whose U is ``U`` (2N, e), written to ``out``; the number of
+        slipping sites per layer into ``count`` (e,). Returns ``out``."""
+        d = np.divide(np.multiply(np.subtract(U, W), self.kv), self.kv)      # slip.pull
+        pairs = torch.from_numpy(np.ascontiguousarray(d.T).reshape(self.e, self.N, 2))
+        r = torch.linalg.vector_norm(pairs, dim=-1).numpy()                  # (e, N)
+        slipping = r >= self.limit[:, None]
+        count[:] = slipping.sum(-1)
+        if not slipping.any():
+            out[:] = W
+            return out
+        scale = np.where(slipping, self.limit[:, None] / np.maximum(r, self.tiny), 1.0)
+        moved = np.subtract(U, np.multiply(d, np.repeat(scale.T, 2, axis=0)))
+        np.copyto(out, np.where(np.repeat(slipping.T, 2, axis=0), moved, W))
+        return out
 
 
 MARGIN = 1e-9   # relative, at least: far above the rounding by which two orders of a float64 sum differ
@@ -210,14 +257,3 @@ def _surely_kept(r: torch.Tensor, b: torch.Tensor, tol: float) -> torch.Tensor:
     bb = (b * b).sum(0)
     m = margin(b.shape[0], b.dtype)
     return ((r * r).sum(0) <= tol * tol * bb * (1 - m)) & (bb > 0) & torch.isfinite(bb)
-
-
-def _surely_still(d: torch.Tensor, Cs: torch.Tensor) -> torch.Tensor:
-    """(h e,) bool: columns none of whose sites :func:`torchcrack.slip.project` moves, surely: |d|^2 < limit^2
-    (1 - m) per site, d = U - W (h, 2N, e), Cs (h e,), m = :func:`margin` of a few terms; project tests
-    |((U - W) k2 V) / (k2 V)| >= limit, within a few roundings of |d|. A column this cannot decide is
-    left to the loop."""
-    d2 = d * d
-    q = d2[:, 0::2] + d2[:, 1::2]                                                   # (h, N, e)
-    limit = (Cs * math.sqrt(KAPPA / K2)).reshape(q.shape[0], 1, q.shape[2])
-    return (q < limit * limit * (1 - margin(8, d.dtype))).all(1).reshape(-1)
