@@ -196,6 +196,14 @@ def test_horizon_grows_in_calm_and_shrinks_where_a_layer_leaves_it():
     width = ahead.MAX_WIDTH // 16
     assert 1 <= hz.steps(16, width) and hz.steps(16, width) * 16 * width <= ahead.BLOCK_ENTRIES
     assert hz.steps(16, width + 1) == 0
+    # a call that took nothing: the next chances are let go by, 1, 3, 7, ... of them, up to MAX_WAIT;
+    # a call that took a step ends the wait
+    hz = ahead.Horizon()
+    for wait in (1, 3, 7, 15, 31, 63, 63):
+        hz.update(hz.steps(2, 100), torch.tensor([0, 0]))
+        assert [hz.steps(2, 100) for _ in range(wait)] == [0] * wait and hz.steps(2, 100) > 0
+    hz.update(2, torch.tensor([0, 1]))
+    assert hz.wait == 0 and hz.steps(2, 100) > 0
     # the first h: a block of at most START_ENTRIES entries, within [H_MIN, H_MAX]
     assert ahead.Horizon.start(240).h * 240 <= ahead.START_ENTRIES < 2 * ahead.Horizon.start(240).h * 240
     assert ahead.Horizon.start(10 ** 6).h == ahead.H_MIN and ahead.Horizon.start(1).h == ahead.H_MAX

@@ -50,14 +50,21 @@ BLOCK_ENTRIES = 1 << 19    # at most this many entries (h e max(M, 2N)) in one s
 # ahead does not remove, only its fixed cost, small beside it (measured: docs/performance.md,
 # "Calm steps taken ahead": n = 40 with 16 layers, 60,000, no faster; n = 100 with 16, slower)
 MAX_WIDTH = 1 << 15
+MAX_WAIT = 63              # chances let go by after calls that took nothing, at most (Horizon)
 
 
 @dataclass
 class Horizon:
     """Steps per call of :func:`run_ahead`: doubled after a call in which every layer took all of
-    them (a long calm stretch), halved after one that some layer left early."""
+    them (a long calm stretch), halved after one that some layer left early. After a call in which
+    no layer took a step (a calm step followed by one that is not, as in the cracking phase, where a
+    layer keeps its guess while it slips and breaks every few steps) the next ``wait`` chances are
+    let go by, ``wait`` doubling with each such call up to MAX_WAIT, back to 0 after a call that
+    took a step: a call's block costs about as much as its steps in the loop."""
 
     h: int = H_MIN
+    wait: int = 0         # chances still to let go by
+    backoff: int = 0      # the wait set after the last call that took nothing
 
     @staticmethod
     def start(entries: int) -> "Horizon":
@@ -68,13 +75,18 @@ class Horizon:
 
     def steps(self, layers: int, width: int) -> int:
         """This call's h for ``layers`` layers of ``width`` = max(M, 2N) entries per column; 0: do not
-        run ahead (more than MAX_WIDTH entries per step)."""
+        run ahead (more than MAX_WIDTH entries per step, or a chance let go by)."""
         if layers * width > MAX_WIDTH:
+            return 0
+        if self.wait:
+            self.wait -= 1
             return 0
         return max(1, min(self.h, BLOCK_ENTRIES // max(layers * width, 1)))
 
     def update(self, h: int, taken: torch.Tensor) -> None:
         self.h = min(2 * h, H_MAX) if bool((taken == h).all()) else max(H_MIN, h // 2)
+        self.backoff = min(2 * self.backoff + 1, MAX_WAIT) if not bool(taken.any()) else 0
+        self.wait = self.backoff
 
 
 @dataclass(frozen=True)
