@@ -94,17 +94,20 @@ def test_running_ahead_gives_the_loops_run(name, monkeypatch):
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 def test_slipping_steps_run_ahead_only_without_slip_iters(dtype, monkeypatch):
     """With slip_iters > 0 a slipping step solves again, which the chain does not: those steps stay the
-    loop's, and the run is the loop's bit for bit; without, slipping steps do run ahead (also in float32)."""
+    loop's, and the run is the loop's bit for bit; without, slipping steps do run ahead (also in float32),
+    except on a lattice wider than SLIP_WIDTH (set below this one's here)."""
     n, lay, s = SCENES["sliding"]
     s = dict(s, C_end=1.2, dtype=dtype)
-    for iters in (0, 1):
+    for iters, narrow in ((0, True), (1, True), (0, False)):
+        if not narrow:
+            monkeypatch.setattr(ahead, "SLIP_WIDTH", 100)
         SCENES["_case"] = (n, lay, dict(s, slip_iters=iters))
         try:
             loop, loop_rec, _ = _run("_case", monkeypatch, 0)
             fast, fast_rec, taken = _run("_case", monkeypatch, H_MAX)
         finally:
             del SCENES["_case"]
-        assert taken > 0 and (_run.slipping > 0) == (iters == 0)
+        assert taken > 0 and (_run.slipping > 0) == (iters == 0 and narrow)
         assert stepping._same(loop.state, fast.state)
         for k, v in loop_rec.series().items():
             assert _equal(v, fast_rec.series()[k]), k

@@ -19,8 +19,9 @@ runs with and without it).
 
 The chain runs in numpy: the same IEEE operations on the same operands, at a fraction of torch's
 cost per call, which at small n is most of a step's; the slip projection's site norm is torch's own
-(:class:`_Projection`). A slipping step counts as calm only with ``slip_iters = 0`` (the default):
-with more, the loop solves again after the slip, which the chain does not. The guess test only
+(:class:`_Projection`). A slipping step counts as calm only with ``slip_iters = 0`` (the default;
+with more, the loop solves again after the slip, which the chain does not) and on a lattice no wider
+than SLIP_WIDTH (at n = 100 it would cost what it saves). The guess test only
 decides; it runs as plain sums with a margin, and a step it cannot decide is left to the loop
 (:func:`_surely_kept`). The work of steps past a layer's first non-calm one
 is lost, so ``h`` starts from a cheap block and doubles while every layer takes all of its steps
@@ -51,6 +52,12 @@ BLOCK_ENTRIES = 1 << 19    # at most this many entries (h e max(M, 2N)) in one s
 # "Calm steps taken ahead": n = 40 with 16 layers, 60,000, no faster; n = 100 with 16, slower)
 MAX_WIDTH = 1 << 15
 MAX_WAIT = 63              # chances let go by after calls that took nothing, at most (Horizon)
+# a layer's max(M, 2N) above which its slipping steps stay the loop's: at n = 100 (23,200) a slipping
+# step ahead costs about what the loop's step with a kept guess does (the Fig. 7 scene to C = 10: 3,306
+# steps ahead in 564 calls, 23.5 s of its 121.5 s of CPU; the run no faster within this machine's
+# spread); at n = 10 and 40 the call overhead it saves is most of a step (docs/performance.md,
+# "Slipping steps run ahead")
+SLIP_WIDTH = 1 << 13
 
 
 @dataclass
@@ -112,7 +119,8 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
         relax: the run's :class:`torchcrack.stepping._Relaxation` (operator, parameters, settings,
             stiffness and shrink load).
         st: the state after an accepted calm step of every layer in E (its guess kept, no
-            candidate, nothing removed; with slip_iters > 0 also nothing slipped), solved directly (``run.solve = "direct"``)
+            candidate, nothing removed; with slip_iters > 0 or wider than SLIP_WIDTH also nothing
+            slipped), solved directly (``run.solve = "direct"``)
             under the stopping rule "rhs" (the default; under "initial" a guess is kept only with
             a zero residual, and the stepper does not run ahead).
         target: (B,) the next C target of each layer; a step may not reach it (the loop cuts it).
@@ -184,7 +192,8 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
     r = b - relax.stiff.take(rows).bind(alive.repeat(h, 1))(block(XU), everything)
     calm = fits.reshape(-1).clone()
     calm &= _surely_kept(r, b, s.cg_tol)
-    if relax.any_slip and relax.settings.slip_iters:      # a slipping step solves again: the loop's to take
+    # a slipping step stays the loop's with slip_iters (it solves again) and on a wide lattice (SLIP_WIDTH)
+    if relax.any_slip and (s.slip_iters or max(op.n_triangles, 2 * N) > SLIP_WIDTH):
         calm &= torch.from_numpy(slips.reshape(-1) == 0)
     e1 = energy.e1(op.strain(block(Xu)), Cst, lay.mu[rows])                                    # (h e, M)
     calm &= ~breaking.candidates(e1.reshape(h, e, -1), alive).any(-1).reshape(-1)

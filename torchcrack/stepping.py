@@ -15,8 +15,9 @@ candidate is left. Layers never interact: each CG column stops on its own, and e
 other operation is elementwise per layer.
 
 After a layer's calm step (direct solve, its extrapolated guess kept, no candidate; with
-slip_iters > 0 also nothing slipping) the same pass takes its next steps up to h at a time, with
-the same arithmetic (:mod:`torchcrack.ahead`), so a pass may advance a layer by many steps.
+slip_iters > 0 or on a lattice wider than ``ahead.SLIP_WIDTH`` also nothing slipping) the same
+pass takes its next steps up to h at a time, with the same arithmetic (:mod:`torchcrack.ahead`),
+so a pass may advance a layer by many steps.
 """
 from __future__ import annotations
 
@@ -385,7 +386,9 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         calm = accept & tr.kept if horizon is not None else None
         if calm is not None and bool(calm.any()):      # a layer kept its guess: the rest of the test
             calm &= (n_cand == 0) & ~st.failed & torch.isfinite(targets[st.next_target])
-            if relax.any_slip and settings.slip_iters:       # a slipping step there solves again
+            # slipping steps run ahead only without slip_iters (a slipping step there solves again), on
+            # lattices small enough for the call overhead to be most of a step (ahead.SLIP_WIDTH)
+            if relax.any_slip and (settings.slip_iters or width > ahead.SLIP_WIDTH):
                 calm &= ~tr.slipping.any(-1)
             E = torch.nonzero(calm).flatten()
             h = horizon.steps(len(E), width) if E.numel() else 0
