@@ -30,7 +30,7 @@ memory-bound work that running ahead cannot remove, and no layer runs ahead (MAX
 
 A layer that slides on its bottom (every site slipping, its guess kept step after step: late in a
 long run on a small lattice) runs ahead too: ``benchmarks/long_run.py`` (n = 10 to C = 100) took
-0.22x the loop's time with slipping steps left to the loop (docs/performance.md, "Long runs").
+0.22x the loop's time with slipping steps left to the loop (docs/performance.md, "Long runs and tiny tau").
 """
 from __future__ import annotations
 
