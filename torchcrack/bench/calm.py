@@ -45,8 +45,9 @@ def calm_vs_plain(ns=(10, 40), batches=(1, 16), reps: int = 3, steps: int = 100,
                   say=print) -> list[dict]:
     """Per (n, B): torchcrack's calm ms per layer-trial; the issue's plain step (splu) in ms, the
     ratio and the verdict where the issue sets a bound; the stricter plain steps (splu-symmetric,
-    CHOLMOD: NaN where scikit-sparse does not import) and their ratios. ``cpu``: the plain steps by process time (the caller then
-    times the windows by process time too, as ``benchmarks/calm_plain.py`` does)."""
+    CHOLMOD: NaN where scikit-sparse does not import) and their ratios. ``cpu``: the plain steps by
+    process time (the caller then times the windows by process time too, as
+    ``benchmarks/calm_plain.py`` does)."""
     p = dataclasses.replace(speed.FULL, passes=steps)
     factors = ("splu", "splu-symmetric") + (("cholmod",) if solvers.installed("cholmod") else ())
     rows = []
