@@ -53,11 +53,18 @@ BLOCK_ENTRIES = 1 << 19    # at most this many entries (h e max(M, 2N)) in one s
 MAX_WIDTH = 1 << 15
 MAX_WAIT = 63              # chances let go by after calls that took nothing, at most (Horizon)
 # a layer's max(M, 2N) above which its slipping steps stay the loop's: at n = 100 (23,200) a slipping
-# step ahead costs about what the loop's step with a kept guess does (the Fig. 7 scene to C = 10: 3,306
-# steps ahead in 564 calls, 23.5 s of its 121.5 s of CPU; the run no faster within this machine's
-# spread); at n = 10 and 40 the call overhead it saves is most of a step (docs/performance.md,
+# step ahead costs about what the loop's step with a kept guess does (the Fig. 7 scene to C = 10,
+# `SLIP_WIDTH=65536 benchmarks/ahead_share.py 100 10 1`: 3,306 steps ahead in 564 calls, 18-24 s of its
+# 101-122 s of CPU; the run no faster within this machine's spread); at n = 10 and 40 the call overhead it saves is most of a step (docs/performance.md,
 # "Slipping steps run ahead")
 SLIP_WIDTH = 1 << 13
+
+
+def slips_ahead(slip_iters: int, width: int) -> bool:
+    """Whether a step in which sites slip may run ahead: only with slip_iters = 0 (with more, the loop
+    solves again after the slip, which the chain does not) and on a lattice of at most SLIP_WIDTH =
+    max(M, 2N) entries per layer."""
+    return not slip_iters and width <= SLIP_WIDTH
 
 
 @dataclass
@@ -192,8 +199,7 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
     r = b - relax.stiff.take(rows).bind(alive.repeat(h, 1))(block(XU), everything)
     calm = fits.reshape(-1).clone()
     calm &= _surely_kept(r, b, s.cg_tol)
-    # a slipping step stays the loop's with slip_iters (it solves again) and on a wide lattice (SLIP_WIDTH)
-    if relax.any_slip and (s.slip_iters or max(op.n_triangles, 2 * N) > SLIP_WIDTH):
+    if relax.any_slip and not slips_ahead(s.slip_iters, max(op.n_triangles, 2 * N)):
         calm &= torch.from_numpy(slips.reshape(-1) == 0)
     e1 = energy.e1(op.strain(block(Xu)), Cst, lay.mu[rows])                                    # (h e, M)
     calm &= ~breaking.candidates(e1.reshape(h, e, -1), alive).any(-1).reshape(-1)
@@ -233,7 +239,11 @@ class _Projection:
     """:func:`torchcrack.slip.project` of the layers E, one step of the chain at a time, in the
     solver's column layout (2N, e): the same operations on the same operands. The site norm is
     torch's own ``vector_norm`` on the same contiguous (e, N, 2) array as the loop's (it rounds with
-    an fma that numpy has no equivalent of); everything else is elementwise in numpy."""
+    an fma that numpy has no equivalent of); everything else is elementwise in numpy. Not
+    ``slip.project`` itself on views of the chain's arrays: that is some fifteen torch calls a step,
+    and ``benchmarks/long_run.py`` took 74.4-78.0 s with it (a variant tried, not kept) against
+    45.5-48.2 s with this, two alternating pairs. ``tests/test_ahead.py`` holds the two equal, bit
+    for bit."""
 
     def __init__(self, relax, E: torch.Tensor):
         op = relax.op

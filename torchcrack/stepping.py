@@ -386,9 +386,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         calm = accept & tr.kept if horizon is not None else None
         if calm is not None and bool(calm.any()):      # a layer kept its guess: the rest of the test
             calm &= (n_cand == 0) & ~st.failed & torch.isfinite(targets[st.next_target])
-            # slipping steps run ahead only without slip_iters (a slipping step there solves again), on
-            # lattices small enough for the call overhead to be most of a step (ahead.SLIP_WIDTH)
-            if relax.any_slip and (settings.slip_iters or width > ahead.SLIP_WIDTH):
+            if relax.any_slip and not ahead.slips_ahead(settings.slip_iters, width):
                 calm &= ~tr.slipping.any(-1)
             E = torch.nonzero(calm).flatten()
             h = horizon.steps(len(E), width) if E.numel() else 0
