@@ -19,7 +19,7 @@ import sys
 import time
 
 import numpy as np
-import scipy.sparse as sp
+from sksparse.cholmod import cholesky
 
 from torchcrack import make_lattice
 from torchcrack.bench import expert, speed
@@ -42,14 +42,6 @@ def solve_ms(F, b, cold: bool) -> float:
     return 1e3 * float(np.median(ts))
 
 
-def triangle_cols(md, m: int, n_dof: int) -> sp.csc_matrix:
-    """C (2N, 3) with C C^T the stiffness triangle m adds (mu = 1): G_m^T sqrt(T_m)."""
-    rows = md.coef[m] * np.sqrt(md.T[m])
-    return sp.csc_matrix((rows.ravel(), (np.tile(md.dofs[m], 3), np.repeat(np.arange(3), 6))), shape=(n_dof, 3))
-
-
-from sksparse.cholmod import cholesky     # noqa: E402 (after the usage line's imports)
-
 print("| n | unknowns | ordering | nnz(L) | factor ms | solve hot ms | solve cold ms | downdate ms | "
       f"cold solve after {DOWN} downdates ms |")
 print("|---|---|---|---|---|---|---|---|---|")
@@ -59,7 +51,7 @@ for n in ns:
     K = md.stiffness(1.0).tocsc()
     b = np.random.default_rng(0).random(K.shape[0])
     tris = np.random.default_rng(2).choice(len(md.T), DOWN, replace=False)
-    cols = [triangle_cols(md, int(m), K.shape[0]) for m in tris]
+    cols = [md.triangle_columns(int(m), 1.0) for m in tris]
     res = {o: dict(fac=[], hot=[], cold=[], down=[], after=[]) for o in ORDERINGS}
     nnz = {}
     for _ in range(reps):

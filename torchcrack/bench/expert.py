@@ -1,8 +1,8 @@
 """An expert's single-layer script of the 2D model: the baseline of the whole-run comparison (issue 10).
 
 One layer of SPEC §§2-5 as a careful scientist would write it without torchcrack: plain
-numpy around one CHOLMOD factor (scikit-sparse). Only the lattice (``make_lattice``) is
-shared with torchcrack; the strain matrix and K are assembled here from the lattice's
+numpy around one CHOLMOD factor (scikit-sparse). Only the lattice (``make_lattice``), and for
+``factor="splu-symmetric"`` the SuperLU backend's factor, are shared with torchcrack; the strain matrix and K are assembled here from the lattice's
 points, triangles and areas, and none of torchcrack's stepping, relaxation, slip or
 breaking code is used, so that the comparison (and :func:`tests.test_expert`) checks two
 independent implementations against each other.
@@ -34,6 +34,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
+from ..solvers import SuperLU
+
 THRESHOLD = 0.5     # kappa Cb^2 / 2 in scaled units
 
 
@@ -47,6 +49,12 @@ class Model:
     coef: np.ndarray
     T: np.ndarray
     V: np.ndarray
+
+    def triangle_columns(self, m: int, mu: float) -> sp.csc_matrix:
+        """C (2N, 3) with C C^T = G_m^T D_m G_m, the stiffness triangle m adds: G_m^T sqrt(T_m [kappa, mu, mu])."""
+        w = self.T[m] * np.array([1.0, mu, mu])
+        return sp.csc_matrix(((self.coef[m] * np.sqrt(w)[:, None]).T.ravel(),
+                              (np.repeat(self.dofs[m], 3), np.tile(np.arange(3), 6))), shape=(2 * len(self.V), 3))
 
     def stiffness(self, mu: float) -> sp.csc_matrix:
         """K of the unbroken layer (2N, 2N)."""
@@ -116,20 +124,17 @@ class _Splu:
     half its fill here. No updates: a downdate refactors K - C C^T."""
 
     def __init__(self, K: sp.csc_matrix, symmetric: bool = False):
-        self.K, self.symmetric = K, symmetric
-        self.lu = self._lu()
-
-    def _lu(self):
-        if not self.symmetric:
-            return splu(self.K)
-        return splu(self.K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+        # the backend's own factor, so that "its options" stays true: a solver, not model code
+        self._lu = (lambda K: SuperLU(K).lu) if symmetric else splu
+        self.K = K
+        self.lu = self._lu(K)
 
     def solve_A(self, b: np.ndarray) -> np.ndarray:
         return self.lu.solve(b)
 
     def update_inplace(self, C: sp.csc_matrix, subtract: bool) -> None:
         self.K = (self.K - C @ C.T if subtract else self.K + C @ C.T).tocsc()
-        self.lu = self._lu()
+        self.lu = self._lu(self.K)
 
 
 def _factor(K: sp.csc_matrix, name: str):
@@ -166,7 +171,6 @@ def simulate(lattice, mu: float = 1.0, tau: float = 0.01, Cs: float = 0.5, C_end
     F = _factor(md.stiffness(mu), factor)
     g = S[:M].T @ T                       # f = V W - C g: the shrinkage load of the live triangles
     V2 = np.repeat(V, 2)
-    wmode = np.stack([T, mu * T, mu * T], 1)                  # (M, 3)
     limit = Cs                                                # Cs sqrt(kappa / k2)
     slips = bool(np.isfinite(Cs))                             # Cs = inf: W, w stay 0
     cap = min(dt_max, tau)                                    # explicit relaxation: dt <= tau
@@ -206,9 +210,7 @@ def simulate(lattice, mu: float = 1.0, tau: float = 0.01, Cs: float = 0.5, C_end
             removed.append(m)
             if np.isnan(first):
                 first = C_try
-            Cm = sp.csc_matrix(((md.coef[m] * np.sqrt(wmode[m])[:, None]).T.ravel(),
-                                (np.repeat(md.dofs[m], 3), np.tile(np.arange(3), 6))), shape=(2 * N, 3))
-            F.update_inplace(Cm, subtract=True)
+            F.update_inplace(md.triangle_columns(m, mu), subtract=True)
             g[md.dofs[m]] -= T[m] * md.coef[m, 0]
         C, U, W, u, w, e1 = C_try, U_t, W_t, u_t, w_t, e1_t
         energy = float(np.dot(T[alive], e1[alive]) + 0.5 * np.dot(V, ((u - w) ** 2).sum(1)))
