@@ -360,8 +360,7 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, whol
         report.write_csv(out / "whole.csv", whole, list(whole[0]))
     if batches:
         report.write_csv(out / "batch_runs.csv", batches, list(batches[0]))
-    if calm_rows:
-        report.write_csv(out / "calm.csv", calm_rows, list(calm_rows[0]))
+    report.write_csv(out / "calm.csv", calm_rows, list(calm_rows[0]))
     report.write_text(out / "speed.md", _markdown(p, rows, traffic, bandwidth, total, quick, whole, calm_rows)
                       + "\n".join(backends.markdown(back, split, whole, report.md_table, factors, batches)) + "\n"
                       + _calm_markdown(calm_rows))
@@ -369,9 +368,8 @@ def run(out_dir: str | Path, *, quick: bool = False, progress: bool = True, whol
     summary = dict(rows=len(rows), seconds=round(total, 1), stream_GB_s=round(bandwidth / 1e9, 1))
     tgt = _targets(p, rows)
     summary.update({k: v for k, v in tgt.items() if k in ("batched_ms", "splu_ms", "cg_ms")})
-    summary["files"] = "speed.csv speed.md backends.csv split.csv factors.csv" + (" whole.csv batch_runs.csv"
-                                                                                  if whole else "") \
-        + (" calm.csv" if calm_rows else "")
+    summary["files"] = "speed.csv speed.md backends.csv split.csv factors.csv calm.csv" + (
+        " whole.csv batch_runs.csv" if whole else "")
     from . import dataset_cost                  # the dataset's section: its own dataset.csv / dataset.md
     summary.update(dataset_cost.run(out, quick=quick, progress=progress, with_scene=not quick))
     summary["files"] += " dataset.csv dataset.md"
@@ -432,9 +430,7 @@ def _fig7_target(whole: list[dict] | None, quick: bool) -> str:
 
 
 def _calm_markdown(calm_rows: list[dict]) -> str:
-    """The section of the calm pass against a plain step (empty without its rows)."""
-    if not calm_rows:
-        return ""
+    """The section of the calm pass against a plain step."""
     lines = ["", "## Calm pass against a plain step (issue 10)", "",
              "torchcrack's calm window (steps from C = 0.05, nothing slips or breaks, most of them taken ahead by "
              "`torchcrack.ahead`; the best of the repeats, "
@@ -507,8 +503,5 @@ def _markdown(p: Plan, rows, traffic, bandwidth, total, quick, whole: list[dict]
               f"batch {t['B']}) ... {t['batched_ms']:.2f} ms (cracking window, batch {t['B']}) per layer-step. "
               f"An estimate, not a measured run: the calm phase (C < ~1) is about a tenth of the run, the rest is "
               f"the post-crack phase, whose step cost lies between these two."]
-    lines += calm_pass.target_lines(list(calm_rows)) or [
-        "- calm-pass targets against a plain step: not measured in this mode (the quick mode's calm case, n = 10 "
-        "with B = 1 and 4, is bounded only at B = 1 in the full mode's run); "
-        "`python benchmarks/calm_plain.py 10,40 1,16` by CPU time."]
+    lines += calm_pass.target_lines(list(calm_rows))
     return "\n".join(lines) + "\n"
