@@ -32,8 +32,10 @@ SCENES = {
 }
 
 
-def _run(name, monkeypatch, h_max):
-    n, lay, s = SCENES[name]
+def _run(scene, monkeypatch, h_max):
+    """One run of ``scene`` = (n, layers, settings) with H_MAX = h_max: (result, recorder, steps taken
+    ahead, steps taken ahead in which some site slipped)."""
+    n, lay, s = scene
     monkeypatch.setattr(ahead, "H_MAX", h_max)
     taken, slipping = [], []
     real = ahead.run_ahead
@@ -48,8 +50,7 @@ def _run(name, monkeypatch, h_max):
     monkeypatch.setattr(ahead, "run_ahead", counted)
     rec = MemoryRecorder()
     r = tc.simulate(tc.make_lattice("random", n, 10.0, 0.5, 0), tc.Layers.of(**lay), tc.Settings(**s), recorder=rec)
-    _run.slipping = sum(slipping)      # steps taken ahead in which some site slipped
-    return r, rec, sum(taken)
+    return r, rec, sum(taken), sum(slipping)
 
 
 def _per_member(table):
@@ -69,13 +70,13 @@ def _equal(a, b):
 @pytest.mark.filterwarnings("ignore::torchcrack.warnings.TorchcrackWarning")
 @pytest.mark.parametrize("name", SCENES)
 def test_running_ahead_gives_the_loops_run(name, monkeypatch):
-    loop, loop_rec, none = _run(name, monkeypatch, 0)
-    fast, fast_rec, taken = _run(name, monkeypatch, H_MAX)
+    loop, loop_rec, none, _ = _run(SCENES[name], monkeypatch, 0)
+    fast, fast_rec, taken, slipping = _run(SCENES[name], monkeypatch, H_MAX)
     assert none == 0
     steps = int(fast.state.steps.sum())
     assert taken > steps / 4, f"only {taken} of {steps} steps were taken ahead"
     if name == "sliding":
-        assert _run.slipping > 100, f"only {_run.slipping} slipping steps were taken ahead"
+        assert slipping > 100, f"only {slipping} slipping steps were taken ahead"
         assert (fast.n_broken > 0).any()
     assert stepping._same(loop.state, fast.state)
     assert loop.status == fast.status and loop.solves == fast.solves
@@ -101,13 +102,10 @@ def test_slipping_steps_run_ahead_only_without_slip_iters(dtype, monkeypatch):
     for iters, narrow in ((0, True), (1, True), (0, False)):
         if not narrow:
             monkeypatch.setattr(ahead, "SLIP_WIDTH", 100)
-        SCENES["_case"] = (n, lay, dict(s, slip_iters=iters))
-        try:
-            loop, loop_rec, _ = _run("_case", monkeypatch, 0)
-            fast, fast_rec, taken = _run("_case", monkeypatch, H_MAX)
-        finally:
-            del SCENES["_case"]
-        assert taken > 0 and (_run.slipping > 0) == (iters == 0 and narrow)
+        scene = (n, lay, dict(s, slip_iters=iters))
+        loop, loop_rec, _, _ = _run(scene, monkeypatch, 0)
+        fast, fast_rec, taken, slipping = _run(scene, monkeypatch, H_MAX)
+        assert taken > 0 and (slipping > 0) == (iters == 0 and narrow)
         assert stepping._same(loop.state, fast.state)
         for k, v in loop_rec.series().items():
             assert _equal(v, fast_rec.series()[k]), k

@@ -239,13 +239,16 @@ def test_fig7_target_line_reads_the_whole_run_of_the_backend_a_run_picks():
 
 def test_calm_target_lines_name_the_bounded_cases_with_their_verdicts():
     from torchcrack.bench import calm
-    rows = [dict(n=10, batch=1, calm_ms=0.6, plain_ms=0.5, ratio=1.2, bound=1.5, met=True),
+    rows = [dict(n=10, batch=1, calm_ms=0.6, plain_ms=0.5, ratio=1.2, bound=1.5, met=True,
+                 symmetric_ms=0.4, symmetric_ratio=1.5, cholmod_ms=math.nan, cholmod_ratio=math.nan),
             dict(n=10, batch=16, calm_ms=0.05, plain_ms=0.03, ratio=1.7, bound=math.nan, met=None),
             dict(n=40, batch=16, calm_ms=0.3, plain_ms=0.3, ratio=1.0, bound=0.5, met=False),
             dict(n=40, batch=16, calm_ms=0.3, plain_ms=math.nan, ratio=math.nan, bound=0.5, met=None)]
     lines = calm.target_lines(rows)
     assert len(lines) == 3 and "not measured" in lines[2]
     assert "n = 10, B = 1" in lines[0] and "(met: at most 1.5x" in lines[0]
+    # the stricter bars where measured (splu in symmetric mode here), none where not (CHOLMOD, NaN)
+    assert "splu in symmetric mode, 0.400 ms, 1.50x" in lines[0] and "CHOLMOD" not in lines[0]
     assert "n = 40, B = 16" in lines[1] and "NOT met: at most 0.5x" in lines[1]
 
 
@@ -256,8 +259,8 @@ def test_calm_vs_plain_times_a_calm_window_against_the_plain_step():
     assert [(r["n"], r["batch"]) for r in rows] == [(10, 1), (10, 4)]
     for r in rows:
         assert r["calm_ms"] > 0 and (math.isnan(r["plain_ms"]) or r["plain_ms"] > 0)
-        # CHOLMOD's plain step beside splu's where scikit-sparse imports, NaN where it does not
         assert math.isnan(r["symmetric_ms"]) or r["symmetric_ms"] > 0
+        # CHOLMOD's plain step beside splu's where scikit-sparse imports, NaN where it does not
         if solvers.installed("cholmod"):
             assert math.isnan(r["cholmod_ms"]) or r["cholmod_ms"] > 0
         else:

@@ -108,7 +108,6 @@ def test_batch_vs_alone_checks_each_sampled_layer_against_its_batch_row(monkeypa
     assert backends.batch_vs_alone(**kw)[0]["bitwise"] is False
 
 
-@needs_cholmod
 def test_bench_expert_pairs_is_checked(capsys):
     """--pairs belongs to 'bench expert' and must be >= 1 (exit 2 with that one-line error, nothing run)."""
     from torchcrack import cli
