@@ -3,9 +3,12 @@ the CPU those calls cost, for B layers of the Fig. 7 scene (default settings, no
 
     OMP_NUM_THREADS=1 python benchmarks/ahead_share.py [N] [C_END] [B]      # defaults 100 10 1
 
+SLIP_WIDTH=<entries> in the environment overrides ``torchcrack.ahead.SLIP_WIDTH`` (e.g. 65536: the
+slipping steps of an n = 100 layer run ahead too, as they did before that gate).
+
 Results: docs/performance.md, "Calm steps taken ahead" (whole runs).
 """
-import math, sys, time, warnings
+import math, os, sys, time, warnings
 
 import torch
 
@@ -30,6 +33,8 @@ def counted(*a, **k):
 
 
 ahead.run_ahead = counted
+if "SLIP_WIDTH" in os.environ:
+    ahead.SLIP_WIDTH = int(os.environ["SLIP_WIDTH"])
 lat = tc.make_lattice("random", n, 10 * math.sqrt(2), 0.5, 0)
 t = time.process_time()
 r = tc.simulate(lat, tc.Layers.of(1.0, 0.01, [0.5] * B), tc.Settings(C_end=C_end))
