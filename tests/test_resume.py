@@ -149,13 +149,19 @@ def test_killed_while_finishing_is_not_complete_and_resumes_byte_identical(sweep
     assert a.keys() == b.keys() and all(a[k] == b[k] for k in a)
 
 
-def test_resume_refuses_a_changed_config_a_finished_run_and_a_live_writer(sweep, tmp_path, capsys):
+def test_resume_refuses_a_changed_config_and_a_live_writer_and_leaves_a_finished_run(sweep, tmp_path, capsys):
     root, whole = sweep
     cfg = str(root / "c.toml")
     assert main(["run", cfg, "--resume", str(whole), "--set", "run.C_end=1.4", "--quiet"]) == 2
     assert "[run] C_end = 1.4" in capsys.readouterr().err
-    assert main(["run", cfg, "--resume", str(whole), "--quiet"]) == 2        # complete: never overwritten
-    assert "finished (complete)" in capsys.readouterr().err
+    before = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in whole.rglob("*") if p.is_file()}
+    for argv in (["run", cfg, "--resume", str(whole)], ["run", "--resume", str(whole)],
+                 ["run", cfg, "--out", str(whole), "--resume"]):
+        assert main([*argv, "--quiet"]) == 0                # a requeue of a complete run: nothing to do
+        assert capsys.readouterr().out.strip().endswith("complete already (8 layers); nothing to do")
+    assert {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in whole.rglob("*") if p.is_file()} == before
+    assert main(["run", cfg, "--out", str(whole), "--quiet"]) == 2       # without --resume: what to do instead
+    assert "holds a finished run (complete); choose another --out" in capsys.readouterr().err
     # a live writer: a lock of this very process, fresh heartbeat
     out = tmp_path / "live"
     out.mkdir()

@@ -2,14 +2,16 @@
 
   torchcrack run CONFIG [--out DIR] [--set section.key=value ...]   -> torchcrack.rundir.run
   torchcrack run [CONFIG] --resume RUN_DIR [--set ...]               -> torchcrack.rundir.resume
+  torchcrack run CONFIG --out RUN_DIR --resume                       -> torchcrack.rundir.resume (starts or continues)
   torchcrack status RUN_DIR                                          -> torchcrack.runstatus.read
   torchcrack stats RUN_DIR                                            -> torchcrack.runstats.write
   torchcrack theory1d [--out DIR] [--quick]                           -> torchcrack.oned.report.write_report
   torchcrack bench accuracy|speed|dataset|checkpoint|expert [--quick] [--whole-run] [--pairs N] [--out DIR]
                                                   -> torchcrack.bench.{accuracy,speed,dataset_cost,checkpoint,versus}.run
   torchcrack figures [--quick] [--only FIG ...] [--out DIR] [--set ...] -> torchcrack.figures.make
-Exit codes: 0 success, 1 a run failed (or its directory cannot be written), 2 bad input
-(config, arguments, a changed config on resume, a finished or live run directory),
+Exit codes: 0 success (a complete run resumed: nothing to do), 1 a run failed (or its directory
+cannot be written, or this writer lost its lock), 2 bad input (config, arguments, a changed config
+on resume, a run that cannot fit, an occupied or live run directory), 141 stdout closed (a pipe),
 130 interrupted (Ctrl-C), 143 terminated (SIGTERM); both write checkpoints first.
 """
 from __future__ import annotations
@@ -61,39 +63,56 @@ def _fmt(seconds: float) -> str:
 
 
 def _cmd_run(args) -> int:
-    from . import config, rundir, runlock
-    if args.config is None and args.resume is None:
+    from pathlib import Path
+
+    from . import budget, config, rundir, runlock
+    resume = args.resume if isinstance(args.resume, str) else args.out if args.resume else None
+    if args.resume is True and args.out is None:
+        print("torchcrack: error: --resume without a RUN_DIR needs --out RUN_DIR", file=sys.stderr)
+        return 2
+    if args.config is None and resume is None:
         print("torchcrack: error: run needs a CONFIG (or --resume RUN_DIR)", file=sys.stderr)
+        return 2
+    if isinstance(args.resume, str) and args.out is not None and Path(args.out) != Path(args.resume):
+        print(f"torchcrack: error: --out {args.out} and --resume {args.resume} name two directories",
+              file=sys.stderr)
         return 2
     try:
         cfg = config.load(args.config, args.set or []) if args.config is not None else None
-        if cfg is None and args.set:
-            from pathlib import Path
-            cfg = config.load(Path(args.resume) / "config.toml", args.set)
-    except config.ConfigError as e:
+        if cfg is None and args.set and (Path(resume) / "config.toml").exists():
+            cfg = config.load(Path(resume) / "config.toml", args.set)
+        if cfg is not None:
+            est = budget.check(cfg)
+            if est.work >= budget.LARGE_WORK and not args.quiet:
+                print(f"torchcrack: {est.line()}", file=sys.stderr)
+        before = rundir.manifest_of(resume) if resume is not None and Path(resume).is_dir() else None
+    except (config.ConfigError, budget.BudgetError, rundir.NotARunError) as e:
         print(f"torchcrack: error: {e}", file=sys.stderr)
         return 2
     bar = ProgressBar() if not args.quiet else None
     try:
-        if args.resume is not None:
-            out = rundir.resume(args.resume, cfg, progress=bar)
+        if resume is not None:
+            out = rundir.resume(resume, cfg, progress=bar)
         else:
             out = rundir.run(cfg, args.out, progress=bar)
-    except (FileExistsError, config.ConfigError, runlock.LockedError) as e:
+    except (FileExistsError, config.ConfigError, runlock.LockedError, budget.BudgetError,
+            rundir.NotARunError) as e:
         print(f"torchcrack: error: {e}", file=sys.stderr)
         return 2
-    except (rundir.RunDirError, OSError) as e:       # a full or unwritable run directory
+    except (runlock.LostError, rundir.RunDirError, OSError) as e:    # another writer's now; full or unwritable
         print(f"torchcrack: error: {e}", file=sys.stderr)
         return 1
     finally:
         if bar:
             bar.close()
-    import json
-    manifest = json.loads((out / "manifest.json").read_text())
-    for note in manifest.get("resumes", [])[-1:]:
-        if args.resume is not None and note.get("stale_lock"):
-            print(f"torchcrack: note: took over a stale lock ({note['stale_lock']})", file=sys.stderr)
-    print(f"{out}: {manifest['status']} in {manifest['wall_seconds']:.1f} s ({manifest['layers']} layers)")
+    manifest = rundir.manifest_of(out)
+    if rundir.finished(before):                 # a requeue of a finished run: nothing was done
+        print(f"{out}: {manifest['status']} already ({manifest['layers']} layers); nothing to do")
+    else:
+        for note in manifest.get("resumes", [])[-1:]:
+            if resume is not None and note.get("stale_lock"):
+                print(f"torchcrack: note: took over a stale lock ({note['stale_lock']})", file=sys.stderr)
+        print(f"{out}: {manifest['status']} in {manifest['wall_seconds']:.1f} s ({manifest['layers']} layers)")
     if manifest["status"] != "complete":
         print(f"torchcrack: error: {manifest.get('error')}", file=sys.stderr)
         return 1
@@ -104,7 +123,7 @@ def _cmd_status(args) -> int:
     from . import runstatus
     try:
         st = runstatus.read(args.run_dir)
-    except (FileNotFoundError, NotADirectoryError, ValueError) as e:
+    except (OSError, ValueError) as e:
         print(f"torchcrack: error: {args.run_dir!r} is not a run directory ({e})", file=sys.stderr)
         return 2
     print("\n".join(st.lines()))
@@ -183,7 +202,10 @@ def parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="simulate the layers of a config into a run directory")
     r.add_argument("config", nargs="?", help="TOML config file (see configs/); with --resume, checked "
                    "against the run's own config.toml")
-    r.add_argument("--resume", metavar="RUN_DIR", help="continue the interrupted run in RUN_DIR")
+    r.add_argument("--resume", metavar="RUN_DIR", nargs="?", const=True,
+                   help="continue the run in RUN_DIR (or in --out): a finished run is left as it is (exit 0 "
+                        "if complete), a directory with no run yet is started from CONFIG; so one command line "
+                        "serves every requeue: torchcrack run CONFIG --out DIR --resume")
     r.add_argument("--out", help="run directory (default runs/<name>_<UTC time>)")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                    help="override a config value (TOML syntax), repeatable")
@@ -234,6 +256,10 @@ def main(argv: list[str] | None = None) -> int:
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return args.func(args)
+    except BrokenPipeError:              # `torchcrack status DIR | head -1`: the reader has gone
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())    # no second error at exit
+        return 128 + signal.SIGPIPE
     except rundir.Terminated:
         print("torchcrack: terminated", file=sys.stderr)
         return 128 + signal.SIGTERM

@@ -15,12 +15,15 @@ same checkpoint.
   unfinished tasks submitted again.
 - ``"dask"``: ``dask.distributed`` (``pip install "torchcrack[dask]"``) on the scheduler at
   ``[run] scheduler`` (``tcp://host:8786``), or on a ``LocalCluster`` of ``workers``
-  processes with one thread each when no address is given. Dask reruns a task whose
+  processes with one thread each when no address is given (:func:`local_cluster`: loopback
+  only, TLS, no dashboard). Dask reruns a task whose
   worker died; a task that still fails (``KilledWorker``) is resubmitted by the driver.
 
 Pool and LocalCluster processes ignore SIGINT: a Ctrl-C, sent to the whole process group,
 reaches the driver alone, which sets ``stop``; each running segment then ends at its next
-pass and comes back to be checkpointed.
+pass and comes back to be checkpointed. A pool's processes (its workers and its manager)
+end within a second of the driver's death by any signal (:func:`watch_parent`); Dask's
+LocalCluster workers end with their nanny's lost connection.
 """
 from __future__ import annotations
 
@@ -117,6 +120,29 @@ def _ignore_sigint():
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+ORPHAN_POLL = 0.5       # s between a pool process's looks at its parent
+
+
+def watch_parent(parent: int, every: float = ORPHAN_POLL) -> None:
+    """End this process (exit 1) within ``every`` seconds of its parent ``parent``'s death.
+
+    A driver killed by SIGKILL cannot shut its pool down, and nothing else would end the pool's
+    processes: a worker waits on a queue whose pipe it holds both ends of, the manager serves
+    forever, and both keep the driver's stdout and stderr open. On its parent's death a process
+    is given to another parent (init or a subreaper), which this daemon thread sees in getppid."""
+    def loop():
+        while os.getppid() == parent:
+            time.sleep(every)
+        os._exit(1)
+    threading.Thread(target=loop, name="torchcrack-orphan-watch", daemon=True).start()
+
+
+def _pool_process(parent: int) -> None:
+    """Initializer of a pool's worker processes (and of its manager)."""
+    _ignore_sigint()
+    watch_parent(parent)
+
+
 def dask_setup(worker) -> None:
     """Dask preload of the LocalCluster's worker processes (``preload=[this module]``): they
     too leave Ctrl-C to the driver. Left to Python's default handler, SIGINT ends a worker's
@@ -137,7 +163,9 @@ class Pool(Executor):
         import multiprocessing as mp
         self.ctx = mp.get_context("spawn")
         self.capacity = workers
-        self.manager = self.ctx.Manager()
+        from multiprocessing.managers import SyncManager
+        self.manager = SyncManager(ctx=self.ctx)
+        self.manager.start(_pool_process, (os.getpid(),))
         self.stop = self.manager.Event()
         self.queue = self.manager.Queue()
         self._progress: dict = {}
@@ -149,7 +177,7 @@ class Pool(Executor):
 
     def _new_pool(self):
         from concurrent.futures import ProcessPoolExecutor
-        return ProcessPoolExecutor(1, mp_context=self.ctx, initializer=_ignore_sigint)
+        return ProcessPoolExecutor(1, mp_context=self.ctx, initializer=_pool_process, initargs=(os.getpid(),))
 
     def _slot(self, key) -> int:
         if key not in self.slot_of:
@@ -253,21 +281,41 @@ def _distributed():
     return distributed
 
 
+def local_cluster(workers: int):
+    """A ``LocalCluster`` of ``workers`` one-thread processes that opens nothing nobody asked for.
+
+    Its scheduler and workers listen on 127.0.0.1 only, on ports the system picks; with
+    ``cryptography`` installed (the ``dask`` extra) every connection is TLS with credentials
+    made for this cluster alone (``Security.temporary``: no other process can connect). The
+    scheduler's HTTP server, which distributed always starts (on 8787 unless told otherwise),
+    gets a system-picked loopback port and no routes: no dashboard, no metrics."""
+    import dask
+    from distributed import LocalCluster
+    from distributed.security import Security
+    try:
+        security = Security.temporary()
+    except ImportError:               # no cryptography: loopback ports without TLS
+        security = None
+    quiet = {"distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []}
+    with dask.config.set(quiet):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                            dashboard_address="127.0.0.1:0", worker_dashboard_address=None,
+                            scheduler_kwargs=dict(dashboard=False), security=security, preload=[__name__])
+
+
 class Dask(Executor):
     """Tasks on a ``dask.distributed`` cluster; see the module docstring."""
 
     _ids = itertools.count()
 
     def __init__(self, scheduler: str = "", workers: int = 1):
-        distributed = _distributed()
-        Client, LocalCluster = distributed.Client, distributed.LocalCluster
+        Client = _distributed().Client
         self.cluster = None
         if scheduler:
             self.client = Client(scheduler)
         else:
             # worker processes in this process group: Ctrl-C reaches them too (see dask_setup)
-            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None, preload=[__name__])
+            self.cluster = local_cluster(workers)
             self.client = Client(self.cluster)
         self.stop = _DaskStop(f"torchcrack-stop-{time.time_ns()}-{next(self._ids)}")
         self.capacity = max(1, sum(self.client.nthreads().values()))

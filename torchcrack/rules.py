@@ -94,8 +94,12 @@ def integer(name: str, minimum: int, note: str = "") -> Rule:
 # above this the peeling of trim_hull reaches ordinary interior triangles of a jittered
 # lattice, ring by ring (0.5 already drops 1.6 % of them at n = 100, 0.95 most of the layer)
 HULL_QUALITY_MAX = 0.5
-N = integer("n", 3)
-L = positive("L")
+# past these no machine holds the run (n = 10,000: 1.2e8 sites, about 0.9 TB for one layer: torchcrack.budget)
+# and the Delaunay triangulation loses its precision (qhull fails on coordinates near 1e300)
+N_MAX = 10_000
+L_RANGE = (1e-6, 1e6)
+N = Rule("n", lambda v, _: _integer(v) and 3 <= v <= N_MAX, f"an integer in [3, {N_MAX}]")
+L = interval("L", *L_RANGE)
 JITTER = interval("jitter", 0.0, 0.5)
 SEED = integer("seed", 0)
 HULL_QUALITY = interval("hull_quality", 0.0, HULL_QUALITY_MAX)
@@ -123,11 +127,14 @@ DTYPE = one_of("dtype", DTYPES)
 NAME = Rule("name", lambda v, _: isinstance(v, str) and bool(v) and all(c.isalnum() or c in "-_." for c in v),
             "a non-empty name of letters, digits, '-', '_' or '.'")
 WORKERS = integer("workers", 0, " (0: auto, one process per usable core for a run large enough to pay for them)")
-THREADS = integer("threads", 0, " (0: torch's default)")
+THREADS_MAX = 1024            # OpenMP fails to allocate its team far past the cores of any machine
+THREADS = Rule("threads", lambda v, _: _integer(v) and 0 <= v <= THREADS_MAX,
+               f"an integer in [0, {THREADS_MAX}] (0: torch's default)")
 
 # ---- [sweep] random design (design.random_design, design.Range); a range is named by its
 # parameter (Cs.min), and its bounds also obey that parameter's [model] rule
-SAMPLES = integer("samples", 1)
+SAMPLES_MAX = 10_000_000       # torchcrack.budget.MAX_LAYERS: a design past it is refused before it is drawn
+SAMPLES = Rule("samples", lambda v, _: _integer(v) and 1 <= v <= SAMPLES_MAX, f"an integer in [1, {SAMPLES_MAX:,}]")
 ROOT_SEED = integer("root_seed", 0)
 RANGE = (Rule("min", lambda v, _: _finite(v), "a finite number"),
          Rule("max", lambda v, _: _finite(v), "a finite number"),

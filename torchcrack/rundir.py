@@ -44,7 +44,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from . import (__version__, atomic, checkpoint, chunk as chunk_mod, config as config_mod, dataset,
+from . import (__version__, atomic, budget, checkpoint, chunk as chunk_mod, config as config_mod, dataset,
                executor as executor_mod, faults, runfiles, runlock)
 from .chunk import Chunk
 
@@ -53,7 +53,11 @@ HOW_KEYS = {"run.executor", "run.scheduler", "run.threads", "run.checkpoint_seco
 
 
 class RunDirError(RuntimeError):
-    """The run directory cannot be written (full, read-only) or is not resumable; one line."""
+    """The run directory cannot be written (full, read-only); one line."""
+
+
+class NotARunError(RunDirError):
+    """The directory holds no run that can be continued (bad input, not a failure); one line."""
 
 
 class Terminated(KeyboardInterrupt):
@@ -139,23 +143,31 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
     A layer's results do not depend on the chunking or the executor.
     ``progress`` is called with ``{"C": mean C reached, "C_end", "broken": total broken
     triangles, "done": finished layers, "layers", "chunks_done", "chunks"}`` as the run goes.
-    Raises FileExistsError if ``out`` exists and is not empty. SIGINT / SIGTERM write the
+    Raises budget.BudgetError (before anything is allocated) for a run that cannot fit this machine,
+    FileExistsError if ``out`` holds anything but what :func:`vacant` allows (the message says
+    what to do), runlock.LockedError while another writer is alive, runlock.LostError when this
+    writer was stopped so long that another took the directory over (it then writes nothing
+    more). A layer whose state turns non-finite fails with that reason. SIGINT / SIGTERM write the
     running chunks' checkpoints, mark the manifest ``interrupted`` and raise
     KeyboardInterrupt / :class:`Terminated`; :func:`resume` continues such a run.
     """
+    budget.check(cfg)                 # before anything is allocated: one line for what cannot fit
     cfg = resolved(cfg)
     out = Path(out) if out is not None else default_out(cfg)
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"run directory {str(out)!r} is an existing file; choose another --out")
-    if out.exists() and any(out.iterdir()):
-        raise FileExistsError(f"run directory {str(out)!r} exists and is not empty; choose another --out "
-                              f"(or continue it with --resume)")
+    if out.exists() and not vacant(out):
+        raise FileExistsError(_occupied(out))
     out.mkdir(parents=True, exist_ok=True)
     lock = runlock.acquire(out)
     try:
+        if not vacant(out):           # another writer started here between the look and the lock
+            raise FileExistsError(_occupied(out))
+        for d in [out, *sorted(p for p in out.rglob("*") if p.is_dir())]:
+            atomic.remove_stale_temporaries(d)       # what a kill before the manifest left
         for d in ("snapshots", "removals", "checkpoints") + (("images",) if cfg.run.images else ()):
             (out / d).mkdir(exist_ok=True)
-        with atomic.replace(out / "config.toml") as f:
+        with atomic.replace(out / "config.toml", before_rename=lock.check) as f:
             f.write(config_mod.to_toml(cfg))
         manifest = runfiles.Manifest(out, dict(
             torchcrack=__version__, torch=torch.__version__, numpy=np.__version__,
@@ -163,12 +175,78 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
             start=_now(), end=None, wall_seconds=None, layers=len(cfg.members()),
             torch_threads=cfg.run.threads or torch.get_num_threads(), status="running",
             writer=dict(pid=os.getpid(), host=runlock.host()), heartbeat=time.time(), resumes=[],
+            **(dict(stale_lock=lock.taken_over) if lock.taken_over else {}),
             **config_mod.run_notes(cfg.run.settings(), [m["tau"] for m in cfg.members()]),  # solver, auto choices
             plan=chunk_mod.LAYOUT,          # how members are dealt to chunks (chunk.plan)
-            **(dict(dataset=dict(status="incomplete", path="dataset")) if dataset.wanted(cfg) else {})))
+            **(dict(dataset=dict(status="incomplete", path="dataset")) if dataset.wanted(cfg) else {})),
+            guard=lock.check)
         return _drive(cfg, out, manifest, lock, progress)
     finally:
         lock.release()
+
+
+# what a run directory may hold before its manifest: a kill between the lock and the manifest
+# leaves these (the lock, the resolved config, empty folders, temporary files), nothing of value
+_BEFORE_MANIFEST = {runlock.NAME, "config.toml"}
+
+
+def vacant(out: str | Path) -> bool:
+    """True when ``out`` holds no run: missing, empty, or only what a kill before its manifest leaves
+    (a run lock, the resolved config.toml, empty folders, temporary files). Such a directory is
+    started by :func:`run` (its stale lock taken over) and by :func:`resume` given a config."""
+    out = Path(out)
+    if not out.exists():
+        return True
+    if not out.is_dir():
+        return False
+    for p in out.rglob("*"):
+        rel = p.relative_to(out)
+        if p.is_dir() or p.name.startswith(".") and ".tmp" in p.name:
+            continue
+        if len(rel.parts) == 1 and p.name in _BEFORE_MANIFEST:
+            continue
+        return False
+    return True
+
+
+def manifest_of(out: str | Path) -> dict | None:
+    """The manifest of run directory ``out`` as a dict; None where it has none; NotARunError where
+    it is unreadable or not a run's."""
+    out = Path(out)
+    try:
+        data = json.loads((out / "manifest.json").read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as e:          # a folder, not UTF-8, not JSON
+        raise NotARunError(f"{str(out)!r} is not a resumable run directory: its manifest.json is "
+                          f"unreadable ({type(e).__name__}: {e})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("status"), str):
+        raise NotARunError(f"{str(out)!r} is not a resumable run directory: its manifest.json is not a run's")
+    return data
+
+
+def finished(manifest: dict | None) -> bool:
+    """A run that has ended for good: complete, or failed with every chunk done (never rerun)."""
+    if not manifest or manifest.get("status") not in ("complete", "failed"):
+        return False
+    chunks = manifest.get("chunks") or {}
+    return chunks.get("done") == chunks.get("total")
+
+
+def _occupied(out: Path) -> str:
+    """Why :func:`run` does not start in ``out``, and what to do instead."""
+    try:
+        man = manifest_of(out)
+    except NotARunError:
+        man = {}
+    if man is None:
+        return (f"run directory {str(out)!r} exists and holds files that are not a run's; "
+                f"choose another --out")
+    if finished(man):
+        return (f"run directory {str(out)!r} holds a finished run ({man['status']}); choose another --out "
+                f"(a finished run is never overwritten)")
+    return (f"run directory {str(out)!r} holds an unfinished run ({man.get('status')}); continue it with "
+            f"`torchcrack run --resume {out}`, or choose another --out")
 
 
 # [run] keys where 0 means "chosen by resolved()"; a run directory keeps what it chose. A config.toml
@@ -227,22 +305,39 @@ def config_diff(stored: config_mod.Config, cfg: config_mod.Config, manifest: dic
 
 def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
            progress: Callable[[dict], None] | None = None) -> Path:
-    """Continue the interrupted run in ``out``; finished chunks are not rerun.
+    """Continue the run in ``out``, or start it: one call for every requeue of a batch job.
+
+    - A run that has finished (complete, or failed with every chunk done) is left as it is:
+      nothing is written, and ``out`` is returned (:func:`finished` of its manifest tells which).
+    - An interrupted or killed run is continued; finished chunks are not rerun.
+    - A directory that holds no run yet (missing, empty, or what a kill before the manifest
+      leaves: :func:`vacant`) is started by :func:`run`, from ``cfg`` or else from the
+      config.toml the kill left.
 
     ``cfg``, when given, must equal the run's config.toml but for the keys that only say
     how the run executes (HOW_KEYS: executor, scheduler, threads, checkpoint_seconds, name);
     those are taken from ``cfg``. Raises config.ConfigError naming the first changed key,
-    FileExistsError for a run that has finished (complete, or failed with every chunk
-    done: never overwritten), runlock.LockedError while another writer is alive.
+    NotARunError for a directory that is no run directory, runlock.LockedError while another
+    writer is alive, budget.BudgetError for a run that cannot fit (when it starts one).
     """
     out = Path(out)
+    data = manifest_of(out) if out.is_dir() else None
+    if data is None:
+        if not vacant(out):
+            raise NotARunError(f"{str(out)!r} is not a run directory (no manifest.json, and files that are "
+                              f"not a run's)")
+        if cfg is None:
+            if not (out / "config.toml").exists():
+                raise NotARunError(f"{str(out)!r} holds no run yet: start it with `torchcrack run CONFIG "
+                                  f"--out {out} --resume`")
+            cfg = config_mod.load(out / "config.toml")
+        return run(cfg, out, progress=progress)
     try:
-        data = json.loads((out / "manifest.json").read_text())
         stored = config_mod.load(out / "config.toml")
         old = {k: v for k, v in AUTO_KEYS.items() if not getattr(stored.run, k)}
         stored = dataclasses.replace(stored, run=dataclasses.replace(stored.run, **old)) if old else stored
-    except (config_mod.ConfigError, FileNotFoundError, json.JSONDecodeError) as e:
-        raise FileExistsError(f"{str(out)!r} is not a resumable run directory ({e})") from None
+    except config_mod.ConfigError as e:
+        raise NotARunError(f"{str(out)!r} is not a resumable run directory ({e})") from None
     if cfg is not None:
         changed = config_diff(stored, cfg, data)
         if changed:
@@ -256,6 +351,8 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
         # automatic keys: what the run resolved to (its chunks), not what this machine would choose
         kept = {k: getattr(stored.run, k) for k in AUTO_KEYS if not getattr(cfg.run, k)}
         stored = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, **kept)) if kept else cfg
+    if finished(data):
+        return out                    # a requeue of a finished run: nothing to do, nothing written
     try:
         solver = config_mod.run_notes(stored.run.settings(), [m["tau"] for m in stored.members()])["solver"]
     except ValueError as e:
@@ -265,21 +362,21 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
                                      f"{data['solver']!r}; install it or resume with --set run.solver=...")
     lock = runlock.acquire(out)
     try:
-        if data.get("status") in ("complete", "failed") and data.get("chunks", {}).get("done") == \
-                data.get("chunks", {}).get("total"):
-            raise FileExistsError(f"run directory {str(out)!r} has finished ({data['status']}); "
-                                  "a finished run is never overwritten")
+        data = manifest_of(out)           # as the last writer left it, now that none is live
+        if finished(data):
+            return out
         # every folder: the dataset's rows, masks and fields are written atomically too
         for d in [out, *sorted(p for p in out.rglob("*") if p.is_dir())]:
             atomic.remove_stale_temporaries(d)
         for d in ("snapshots", "removals", "checkpoints") + (("images",) if stored.run.images else ()):
             (out / d).mkdir(exist_ok=True)
-        note = dict(at=_now(), pid=os.getpid(), host=runlock.host(), previous_status=data.get("status"))
+        note = dict(at=_now(), pid=os.getpid(), host=runlock.host(), previous_status=data.get("status"),
+                    previous_wall_seconds=data.get("wall_seconds"))
         if lock.taken_over:
             note["stale_lock"] = lock.taken_over
         data.update(status="running", end=None, error=None, writer=dict(pid=os.getpid(), host=runlock.host()),
                     heartbeat=time.time(), resumes=data.get("resumes", []) + [note])
-        return _drive(stored, out, runfiles.Manifest(out, data), lock, progress)
+        return _drive(stored, out, runfiles.Manifest(out, data, guard=lock.check), lock, progress)
     finally:
         lock.release()
 
@@ -298,13 +395,13 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
     chunks = chunk_mod.plan(members, cfg.run.batch_size, cfg.run.workers,
                             manifest.data.get("plan", "contiguous"))
     n_layers, C_end = len(members), cfg.run.C_end
-    t0 = time.perf_counter()
     results: dict[int, dict] = {}
     ckpts: dict[int, dict | None] = {}
+    sizes = {}                            # seed -> (sites, triangles), from the run's lattice files
     for c in chunks:                      # what a previous writer left: finished chunks and checkpoints
-        ck = checkpoint.load(runfiles.checkpoint_path(out, c.index))
-        if ck is not None and ck.get("members") != [m["member"] for m in c.members]:
-            raise RunDirError(f"checkpoint {runfiles.checkpoint_path(out, c.index)} is of other members")
+        if c.seed not in sizes:
+            sizes[c.seed] = runfiles.lattice_sizes(out, c.seed, members[0]["seed"])
+        ck = _checkpoint(out, c, cfg, manifest, *sizes[c.seed])
         part = runfiles.series_part(out, c.index)
         if ck is not None and ck["done"]:
             results.update(ck["results"])
@@ -367,7 +464,7 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
                 ex.progress().pop(k, None)         # the segment's end is newer than its reports
                 interrupt = interrupt or res.pop("interrupt", None)
                 finished = chunk_mod.results(c, res) if res["done"] else None
-                _record(out, c, res, snaps, finished)
+                _record(out, c, res, snaps, finished, lock.check)
                 if finished is not None:
                     results.update(finished)
                     summary[k] = (C_end * len(c.members), sum(r["n_broken_final"] for r in finished.values()),
@@ -389,6 +486,7 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
             if interrupt is not None:
                 raise interrupt
             sig.raise_if_got()
+        lock.check()                    # the finishing writes below are this writer's only
         runfiles.merge_series([runfiles.series_part(out, c.index) for c in chunks if runfiles.series_part(out, c.index).exists()],
                       out / "series.csv")
         failed = sorted(m for m, r in results.items() if r["status"] != "complete")
@@ -400,23 +498,25 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
         # leave a manifest that says "complete" beside a half-written dataset
         ended = dict(status="complete" if not failed else "failed",
                      error=None if not failed else f"members {failed} failed: {results[failed[0]]['status']}")
+    except runlock.LostError:
+        raise                            # another writer owns the directory now: write nothing more
     except KeyboardInterrupt as e:
-        _finish(out, asked, members, results, manifest, t0, status="interrupted",
+        _finish(out, asked, members, results, manifest, status="interrupted",
                 error=f"{type(e).__name__}: {e}".rstrip(": "))
         raise
     except OSError as e:
-        _finish(out, asked, members, results, manifest, t0, status="interrupted", error=f"{type(e).__name__}: {e}")
+        _finish(out, asked, members, results, manifest, status="interrupted", error=f"{type(e).__name__}: {e}")
         raise RunDirError(f"cannot write the run directory {str(out)!r}: {e}; its last checkpoints are "
                           f"kept: free space and continue with `torchcrack run --resume {out}`") from e
     except BaseException as e:
-        _finish(out, asked, members, results, manifest, t0, status="failed", error=f"{type(e).__name__}: {e}")
+        _finish(out, asked, members, results, manifest, status="failed", error=f"{type(e).__name__}: {e}")
         raise
-    _finish(out, asked, members, results, manifest, t0, **ended)
+    _finish(out, asked, members, results, manifest, **ended)
     return out
 
 
 def _finish(out: Path, cfg: config_mod.Config, members: list[dict], results: dict, manifest: runfiles.Manifest,
-            t0: float, **changes) -> None:
+            **changes) -> None:
     """The last manifest of this writer (and the dataset's tables, complete or not)."""
     try:
         final = dict(manifest.data, **changes)      # on disk only once the dataset is written too
@@ -424,11 +524,9 @@ def _finish(out: Path, cfg: config_mod.Config, members: list[dict], results: dic
         if dataset.wanted(cfg):
             _finish_dataset(out, cfg, members, results, final)
         keys = dict.fromkeys((*changes, "status", "error", "dataset"))      # in a fixed order
-        manifest.update(**{k: final[k] for k in keys if k in final},
-                        end=_now(), wall_seconds=round((manifest.data.get("wall_seconds") or 0.0)
-                                                       + time.perf_counter() - t0, 3))
-    except OSError:
-        pass                         # the directory is full: the error says so already
+        manifest.update(**{k: final[k] for k in keys if k in final}, end=_now())
+    except (OSError, runlock.LostError):
+        pass                         # the directory is full (the error says so already), or not ours
 
 
 def _finish_dataset(out: Path, cfg: config_mod.Config, members: list[dict], results: dict, manifest: dict) -> None:
@@ -442,9 +540,29 @@ def _finish_dataset(out: Path, cfg: config_mod.Config, members: list[dict], resu
             manifest.update(status="failed", error=f"dataset: {type(e).__name__}: {e}")
 
 
-def _record(out: Path, c: Chunk, res: dict, snaps: runfiles.Snapshots, finished: dict | None) -> None:
+def _checkpoint(out: Path, c: Chunk, cfg: config_mod.Config, manifest: runfiles.Manifest,
+                sites: int | None, triangles: int | None) -> dict | None:
+    """The chunk's checkpoint that passes its digest and schema (the last, else ``.prev``), or None
+    (the chunk starts from the beginning). A rejected file is set aside as ``<name>.rejected``
+    and the manifest notes it, and what was done instead."""
+    path = runfiles.checkpoint_path(out, c.index)
+    ck, rejected = checkpoint.load_checked(path, [m["member"] for m in c.members], sites=sites,
+                                           triangles=triangles, dtype=cfg.run.settings().torch_dtype)
+    for p, reason in rejected:
+        aside = p.with_name(p.name + ".rejected")
+        os.replace(p, aside)
+        manifest.note(at=_now(), chunk=c.index, rejected=str(aside.relative_to(out)), reason=reason,
+                      then="took the previous checkpoint" if ck is not None else
+                      "started the chunk again from its beginning")
+    return ck
+
+
+def _record(out: Path, c: Chunk, res: dict, snaps: runfiles.Snapshots, finished: dict | None,
+            guard: Callable[[], None]) -> None:
     """Write one segment: its rows, its snapshots, then its checkpoint (the commit point).
-    ``finished``: the chunk's :func:`chunk.results` when its last segment, else None."""
+    ``finished``: the chunk's :func:`chunk.results` when its last segment, else None. ``guard``
+    (the lock's check) runs first and again before the checkpoint's rename."""
+    guard()
     part = runfiles.series_part(out, c.index)
     rows, shots, removed = res.pop("rows"), res.pop("snapshots"), res.pop("removals")
     res["series_bytes"] = runfiles.append_rows(part, c, rows)
@@ -457,5 +575,5 @@ def _record(out: Path, c: Chunk, res: dict, snaps: runfiles.Snapshots, finished:
     if finished is not None:         # a finished chunk keeps its results, not its state
         payload = dict(chunk=res["chunk"], done=True, status=res["status"], members=res["members"],
                        series_bytes=res["series_bytes"], segment=res["segment"], results=finished)
-    checkpoint.save(runfiles.checkpoint_path(out, c.index), payload)
+    checkpoint.save(runfiles.checkpoint_path(out, c.index), payload, guard=guard)
     faults.point("checkpoint-saved")

@@ -10,6 +10,7 @@ import os
 import threading
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -21,6 +22,21 @@ from .recorder import SERIES_COLUMNS
 MEMBER_COLUMNS = ("member", "mu", "tau", "Cs", "seed", "status", "first_break_C", "n_broken_final")
 
 
+def lattice_path(out: Path, seed: int, first_seed: int) -> Path:
+    """The lattice file of ``seed``: lattice.npz for the first seed, else lattice_seed{S}.npz."""
+    return out / ("lattice.npz" if seed == first_seed else f"lattice_seed{seed}.npz")
+
+
+def lattice_sizes(out: Path, seed: int, first_seed: int) -> tuple[int | None, int | None]:
+    """(sites, triangles) of seed's lattice as the run wrote it; (None, None) where its file is
+    missing or unreadable (a run killed before writing it has no checkpoint either)."""
+    try:
+        with np.load(lattice_path(out, seed, first_seed)) as z:
+            return int(z["points"].shape[0]), int(z["triangles"].shape[0])
+    except (OSError, KeyError, ValueError, EOFError):
+        return None, None
+
+
 def save_lattice(path: Path, lat: Lattice) -> None:
     with atomic.replace(path, "wb") as f:
         np.savez(f, points=lat.points, triangles=lat.triangles, tri_area=lat.tri_area,
@@ -28,16 +44,28 @@ def save_lattice(path: Path, lat: Lattice) -> None:
 
 
 class Manifest:
-    """manifest.json, written whole under a mutex (the heartbeat thread writes it too)."""
+    """manifest.json, written whole under a mutex (the heartbeat thread writes it too).
 
-    def __init__(self, out: Path, data: dict):
-        self.out, self.data, self.mutex = out, data, threading.Lock()
+    ``guard`` (the writer's :meth:`runlock.Lock.check`) runs before each write is renamed into
+    place: a writer that lost its lock writes no manifest. ``wall_seconds`` is kept current by
+    every write, the time of earlier writers (``wall_seconds`` when this one took over) plus this
+    writer's own, so a writer killed without a last word still counts to within a heartbeat."""
+
+    def __init__(self, out: Path, data: dict, guard: Callable[[], None] | None = None):
+        self.out, self.data, self.mutex, self.guard = out, data, threading.Lock(), guard
+        self.before = float(data.get("wall_seconds") or 0.0)
+        self.t0 = time.perf_counter()
 
     def update(self, **changes) -> None:
         with self.mutex:
             self.data.update(changes)
-            with atomic.replace(self.out / "manifest.json") as f:
+            self.data["wall_seconds"] = round(self.before + time.perf_counter() - self.t0, 3)
+            with atomic.replace(self.out / "manifest.json", before_rename=self.guard) as f:
                 json.dump(self.data, f, indent=2)
+
+    def note(self, **what) -> None:
+        """Append a note (what the run did about a damaged file, a restart) to the manifest's ``notes``."""
+        self.update(notes=self.data.get("notes", []) + [what])
 
     def beat(self) -> None:
         self.update(heartbeat=time.time())

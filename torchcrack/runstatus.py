@@ -44,22 +44,36 @@ class RunStatus:
         return out
 
 
-def read(run_dir: str | Path, stale_after: float = runlock.STALE_AFTER) -> RunStatus:
-    """The status of ``run_dir``; raises FileNotFoundError when it has no manifest."""
+def read(run_dir: str | Path, stale_after: float | None = None) -> RunStatus:
+    """The status of ``run_dir``; raises FileNotFoundError when it has no manifest, ValueError
+    (one line) when its manifest or members table is not a run's."""
     run_dir = Path(run_dir)
-    man = json.loads((run_dir / "manifest.json").read_text())
-    chunks = man.get("chunks", {})
+    try:
+        man = json.loads((run_dir / "manifest.json").read_bytes())
+    except (ValueError, UnicodeDecodeError, IsADirectoryError) as e:
+        raise ValueError(f"its manifest.json is unreadable ({type(e).__name__})") from None
+    if not isinstance(man, dict):
+        raise ValueError("its manifest.json is not a run's (not a JSON object)")
+    chunks = man.get("chunks") if isinstance(man.get("chunks"), dict) else {}
     done_layers, failed = 0, []
     if (run_dir / "members.csv").exists():
-        for r in csv.DictReader(open(run_dir / "members.csv", newline="")):
-            if r["status"] != "pending":
-                done_layers += 1
-            if r["status"].startswith("failed"):
-                failed.append((int(r["member"]), r["status"]))
+        try:
+            with open(run_dir / "members.csv", newline="") as f:
+                for r in csv.DictReader(f):
+                    if r["status"] != "pending":
+                        done_layers += 1
+                    if r["status"].startswith("failed"):
+                        failed.append((int(r["member"]), r["status"]))
+        except (KeyError, ValueError, TypeError, AttributeError, UnicodeDecodeError, csv.Error) as e:
+            raise ValueError(f"its members.csv is not a run's ({type(e).__name__}: {e})") from None
     lock = runlock.read(run_dir)
-    beat = float((lock or {}).get("heartbeat", man.get("heartbeat") or 0.0))
-    writer = dict(man.get("writer") or {}, age=time.time() - beat) if (lock or man.get("writer")) else {}
-    state, reason = man.get("status", "running"), man.get("error") or ""
+    try:
+        beat = float((lock or {}).get("heartbeat", man.get("heartbeat") or 0.0))
+    except (TypeError, ValueError):
+        beat = 0.0
+    last = man.get("writer") if isinstance(man.get("writer"), dict) else {}
+    writer = dict(last, age=time.time() - beat) if (lock or last) else {}
+    state, reason = str(man.get("status", "running")), str(man.get("error") or "")
     if state == "running":
         if lock is None:
             state, reason = "interrupted", "no writer holds the lock (killed before it could say so)"
@@ -67,6 +81,13 @@ def read(run_dir: str | Path, stale_after: float = runlock.STALE_AFTER) -> RunSt
             stale = runlock.stale_reason(lock, stale_after)
             if stale is not None:
                 state, reason = "interrupted", stale
-    return RunStatus(state=state, chunks_done=int(chunks.get("done", 0)), chunks=int(chunks.get("total", 0)),
-                     layers_done=done_layers, layers=int(man.get("layers", 0)), failed=failed,
+            elif time.time() - beat > runlock.stale_limit():
+                reason = (f"the writer is alive but its heartbeat is {time.time() - beat:.0f} s old "
+                          f"(stopped: Ctrl-Z, a suspended machine?)")
+    try:
+        counts = int(chunks.get("done", 0)), int(chunks.get("total", 0)), int(man.get("layers", 0))
+    except (TypeError, ValueError):
+        raise ValueError("its manifest.json is not a run's (chunks or layers are not numbers)") from None
+    return RunStatus(state=state, chunks_done=counts[0], chunks=counts[1],
+                     layers_done=done_layers, layers=counts[2], failed=failed,
                      writer=writer, reason=reason)

@@ -148,6 +148,16 @@ class Failure:
         return f"failed: {self.message}"
 
 
+def _failure(settings: Settings, C: float, finite: bool, relres: float) -> Failure:
+    """Why a layer failed at trial C: its state went non-finite, or its CG did not converge."""
+    if not finite:
+        return Failure("non_finite", f"the state is not finite at C = {C:.6g} (NaN or inf in u or w)",
+                       "a damaged checkpoint or an overflow: rerun the layer from its start")
+    return Failure("cg_not_converged", f"CG did not converge in {settings.cg_max_iter} iterations at "
+                   f"C = {C:.6g} (relative residual {relres:.3g})",
+                   "raise run.cg_max_iter, or use run.preconditioner = 'factor' (one iteration per solve)")
+
+
 def auto_exact(settings: Settings, tau: torch.Tensor) -> torch.Tensor:
     """(B,) bool: layers that relax with the exact factor although the integrator caps dt at tau (euler).
 
@@ -298,7 +308,9 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         # 2.-3. equilibrium, relaxation and slip
         tr = relax.trial(st, C_try, dt_try, running)
         solves += tr.solves
-        failed_now = running & ~tr.converged
+        # a state gone non-finite (a damaged checkpoint, an overflow) fails its layer, never runs on
+        finite = torch.isfinite(tr.u).flatten(1).all(-1) & torch.isfinite(tr.w).flatten(1).all(-1)
+        failed_now = running & ~(tr.converged & finite)
         # 4. breaking
         e1 = energy.e1(op.strain(columns(tr.u)), C_try, layers.mu)
         cand = breaking.candidates(e1, st.alive)
@@ -352,11 +364,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         if bool(failed_now.any()):
             st = st.set(failed=st.failed | failed_now)
             for b in torch.nonzero(failed_now).flatten().tolist():
-                failures[b] = Failure(
-                    "cg_not_converged",
-                    f"CG did not converge in {settings.cg_max_iter} iterations at "
-                    f"C = {float(C_try[b]):.6g} (relative residual {float(tr.relres[b]):.3g})",
-                    "raise run.cg_max_iter, or use run.preconditioner = 'factor' (one iteration per solve)")
+                failures[b] = _failure(settings, float(C_try[b]), bool(finite[b]), float(tr.relres[b]))
         if all_accept or accept.any():
             energy_now = energy.total(op, e1, alive_new, tr.u, tr.w)
             if all_accept:       # every row: no gathers (the tensors are new this pass, never changed in place)
