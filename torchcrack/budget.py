@@ -8,11 +8,12 @@ layers than :data:`MAX_LAYERS`, whatever the machine.
 
 The per-site constants were measured here (peak RSS, one process, torch 2.13 CPU, CHOLMOD;
 ``benchmarks/memory_per_site.py`` prints them): importing torch and the package costs about
-250 MB per process; a lattice 0.8 kB per site (n = 300 to 600); one relaxing layer with its
-operator and factor about 6.5 kB per site (n = 200 to 400); each more layer of a batch keeps
-its own downdated factor and fields, counted at 1.5 kB per site. The estimate is a guide to
-within a factor of about two, not a promise: it is meant to stop what cannot fit, not to pack
-a machine to the last megabyte.
+260 MB per process; a lattice 0.86-0.92 kB per site (n = 200 to 400); one relaxing layer with
+its operator and factor 6.1-6.8 kB per site (n = 200 to 400). Each more layer of a batch cost
+0.25 kB per site before any break (n = 200, four layers against one), but a layer that breaks
+keeps its own downdated factor (nnz(L) = 1.06 M at n = 100, 12 bytes each: about 1.1 kB per
+site), so it is counted at 1.5 kB. The estimate is a guide to within a factor of about two,
+not a promise: it is meant to stop what cannot fit, not to pack a machine to the last megabyte.
 """
 from __future__ import annotations
 
@@ -21,8 +22,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-PROCESS_BYTES = 250e6         # torch and torchcrack imported
-LATTICE_BYTES = 800.0         # per site: points, triangles, areas, the Delaunay's tables
+PROCESS_BYTES = 260e6         # torch and torchcrack imported
+LATTICE_BYTES = 900.0         # per site: points, triangles, areas, the Delaunay's tables
 LAYER_BYTES = 6500.0          # per site, the first layer of a chunk: operator, factor, fields
 MORE_LAYER_BYTES = 1500.0     # per site, each further layer of the chunk
 MEMBER_BYTES = 2000.0         # per layer, in the driver: its member dict, result, table rows

@@ -255,7 +255,9 @@ def main(argv: list[str] | None = None) -> int:
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()               # here, where a closed pipe is caught, not at the interpreter's exit
+        return code
     except BrokenPipeError:              # `torchcrack status DIR | head -1`: the reader has gone
         import os
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())    # no second error at exit

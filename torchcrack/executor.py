@@ -272,6 +272,12 @@ class _DaskStop:
         return dict(name=self.name, _last=0.0, _set=False)
 
 
+def have_distributed() -> bool:
+    """Whether ``dask.distributed`` is installed (``[run] executor = "dask"`` needs it)."""
+    import importlib.util
+    return importlib.util.find_spec("distributed") is not None
+
+
 def _distributed():
     """``dask.distributed``, or an ImportError that says how to install it."""
     try:

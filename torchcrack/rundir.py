@@ -6,7 +6,7 @@ series parts, which are appended and cut back to their checkpointed length on re
   manifest.json          versions, start/end time, wall seconds, layers, chunks (total, done),
                          writer (pid, host), heartbeat, status (``running`` -> ``complete`` |
                          ``failed`` | ``interrupted``, with the error), resumes
-  run.lock               the live writer's pid, host and heartbeat (torchcrack.runlock)
+  run.lock               the live writer's pid, host, process start and heartbeat (torchcrack.runlock)
   lattice.npz            points (N,2), triangles (M,3), tri_area (M,), site_area (N,), min_quality
                          (with a sweep over seeds, one lattice_seed{S}.npz per seed as well)
   members.csv            member, mu, tau, Cs, seed, status, first_break_C, n_broken_final
@@ -19,7 +19,8 @@ series parts, which are appended and cut back to their checkpointed length on re
   dataset/               masks, fields, metadata, series, overview and card (torchcrack.dataset;
                          ``[dataset] write = false`` turns it off); manifest.json's ``dataset``
                          says ``incomplete`` until the run has finished and the tables are written
-  checkpoints/chunk{k:03d}.pt   the chunk's last checkpoint (+ .prev), removed when the run completes
+  checkpoints/chunk{k:03d}.pt   the chunk's last checkpoint (+ .prev; one that fails its digest or
+                         schema set aside as .rejected, noted in the manifest), removed when the run completes
 
 The sweep is cut into chunks (torchcrack.chunk); each runs in segments of about
 ``checkpoint_seconds`` on an executor (torchcrack.executor); after each segment this
@@ -490,9 +491,11 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
         runfiles.merge_series([runfiles.series_part(out, c.index) for c in chunks if runfiles.series_part(out, c.index).exists()],
                       out / "series.csv")
         failed = sorted(m for m, r in results.items() if r["status"] != "complete")
-        for c in chunks:
-            for p in (runfiles.checkpoint_path(out, c.index), checkpoint.previous_of(runfiles.checkpoint_path(out, c.index))):
+        for c in chunks:                 # the checkpoints, their .prev and any set aside (the manifest notes why)
+            ck = runfiles.checkpoint_path(out, c.index)
+            for p in (ck, checkpoint.previous_of(ck)):
                 p.unlink(missing_ok=True)
+                p.with_name(p.name + ".rejected").unlink(missing_ok=True)
         (out / "checkpoints").rmdir()
         # written by _finish, after the dataset's tables: a kill while they are written must not
         # leave a manifest that says "complete" beside a half-written dataset
@@ -544,7 +547,7 @@ def _checkpoint(out: Path, c: Chunk, cfg: config_mod.Config, manifest: runfiles.
                 sites: int | None, triangles: int | None) -> dict | None:
     """The chunk's checkpoint that passes its digest and schema (the last, else ``.prev``), or None
     (the chunk starts from the beginning). A rejected file is set aside as ``<name>.rejected``
-    and the manifest notes it, and what was done instead."""
+    (until the run completes) and the manifest notes it, and what was done instead."""
     path = runfiles.checkpoint_path(out, c.index)
     ck, rejected = checkpoint.load_checked(path, [m["member"] for m in c.members], sites=sites,
                                            triangles=triangles, dtype=cfg.run.settings().torch_dtype)
