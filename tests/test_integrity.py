@@ -220,6 +220,7 @@ def _descendants(pid: int) -> set[int]:
     return out
 
 
+@pytest.mark.slow          # a pool of two spawned processes: about 8 s
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process tree from /proc")
 def test_sigkill_of_a_pool_driver_leaves_no_process_behind(sweep, tmp_path):
     root, _ = sweep
@@ -263,7 +264,8 @@ def test_a_run_that_cannot_fit_is_refused_before_anything_is_allocated(tmp_path,
     out = tmp_path / "big"
     assert main(["run", "configs/fig7.toml", "--set", "lattice.n=3000", "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "84" in err and "24 GB" in err and "lower [lattice] n" in err
+    assert len(err.strip().splitlines()) == 1 and "10,398,465 sites" in err and "GB peak memory" in err
+    assert "more than this machine's 24 GB" in err and "lower [lattice] n" in err
     assert not out.exists()
     # the estimate follows the sites it predicts: n = 40's lattice has about the sites estimated
     from torchcrack import chunk
@@ -306,6 +308,14 @@ def test_bad_paths_and_files_get_one_line(sweep, tmp_path, capsys):
         _one_line(["status", str(d)], 2, "is not a run directory", capsys)
         if name == "manifest.json":
             _one_line(["run", "--resume", str(d)], 2, "not a resumable run directory", capsys)
+    # a run directory's config.toml that is not TOML, read by stats; an output folder under a file
+    d = tmp_path / "garbled"
+    d.mkdir()
+    (d / "config.toml").write_text("[[[")
+    _one_line(["stats", str(d)], 2, "is not valid TOML", capsys)
+    (tmp_path / "afile").write_text("x")
+    _one_line(["theory1d", "--quick", "--quiet", "--out", str(tmp_path / "afile" / "sub")], 1, "Not a directory",
+              capsys)
     # a lock holding a list: stale by rule, read as such
     d = tmp_path / "list-lock"
     d.mkdir()
@@ -401,6 +411,7 @@ def test_wall_seconds_counts_the_killed_writers_time(sweep, tmp_path):
     assert man["resumes"][-1]["previous_wall_seconds"] == killed and man["wall_seconds"] > killed
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not executor.have_distributed(), reason="dask.distributed not installed")
 def test_a_local_cluster_opens_no_dashboard_and_no_port_beyond_loopback():
     import psutil

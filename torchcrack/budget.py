@@ -69,7 +69,7 @@ class Estimate:
         return self.layers * self.sites * self.C_end
 
     def line(self) -> str:
-        return (f"{self.layers:,} layers of about {self.sites:,} sites to C = {self.C_end:g} "
+        return (f"{self.layers:,} layer{'s' if self.layers > 1 else ''} of about {self.sites:,} sites to C = {self.C_end:g} "
                 f"({self.work:.3g} layer-site-C of work), about {_size(self.bytes)} peak memory in "
                 f"{self.processes} process{'es' if self.processes > 1 else ''} of {self.batch} layer"
                 f"{'s' if self.batch > 1 else ''} at a time")

@@ -249,7 +249,7 @@ def _on_sigterm(signum, frame):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from . import rundir
+    from . import config, rundir
     args = parser().parse_args(argv)
     previous = None
     if threading.current_thread() is threading.main_thread():
@@ -262,6 +262,12 @@ def main(argv: list[str] | None = None) -> int:
         import os
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())    # no second error at exit
         return 128 + signal.SIGPIPE
+    except config.ConfigError as e:      # a run directory's own config.toml, read by any command
+        print(f"torchcrack: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:                 # an output folder that cannot be made or written, by any command
+        print(f"torchcrack: error: {e}", file=sys.stderr)
+        return 1
     except rundir.Terminated:
         print("torchcrack: terminated", file=sys.stderr)
         return 128 + signal.SIGTERM
