@@ -1,6 +1,7 @@
 """Command line: a thin layer over the library calls.
 
-  torchcrack run CONFIG [--out DIR] [--set section.key=value ...]   -> torchcrack.rundir.run
+  torchcrack run [CONFIG|SCENE] [--out DIR] [--set section.key=value ...] -> torchcrack.rundir.run
+  torchcrack scenes [--copy NAME [DEST]]                              -> torchcrack.scenes
   torchcrack run [CONFIG] --resume RUN_DIR [--set ...]               -> torchcrack.rundir.resume
   torchcrack run CONFIG --out RUN_DIR --resume                       -> torchcrack.rundir.resume (starts or continues)
   torchcrack status RUN_DIR                                          -> torchcrack.runstatus.read
@@ -62,17 +63,22 @@ def _fmt(seconds: float) -> str:
     return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
 
 
+def _layers(n: int) -> str:
+    return f"{n} layer" + ("s" if n != 1 else "")
+
+
 def _cmd_run(args) -> int:
     from pathlib import Path
 
-    from . import budget, config, rundir, runlock
+    from . import budget, config, rundir, runlock, scenes
     resume = args.resume if isinstance(args.resume, str) else args.out if args.resume else None
     if args.resume is True and args.out is None:
         print("torchcrack: error: --resume without a RUN_DIR needs --out RUN_DIR", file=sys.stderr)
         return 2
     if args.config is None and resume is None:
-        print("torchcrack: error: run needs a CONFIG (or --resume RUN_DIR)", file=sys.stderr)
-        return 2
+        args.config = scenes.DEFAULT          # `torchcrack run` alone: the default scene
+    if args.config is not None:
+        args.config = str(scenes.find(args.config))     # a file, or a shipped scene by name
     if isinstance(args.resume, str) and args.out is not None and Path(args.out) != Path(args.resume):
         print(f"torchcrack: error: --out {args.out} and --resume {args.resume} name two directories",
               file=sys.stderr)
@@ -107,15 +113,31 @@ def _cmd_run(args) -> int:
             bar.close()
     manifest = rundir.manifest_of(out)
     if rundir.finished(before):                 # a requeue of a finished run: nothing was done
-        print(f"{out}: {manifest['status']} already ({manifest['layers']} layers); nothing to do")
+        print(f"{out}: {manifest['status']} already ({_layers(manifest['layers'])}); nothing to do")
     else:
         for note in manifest.get("resumes", [])[-1:]:
             if resume is not None and note.get("stale_lock"):
                 print(f"torchcrack: note: took over a stale lock ({note['stale_lock']})", file=sys.stderr)
-        print(f"{out}: {manifest['status']} in {manifest['wall_seconds']:.1f} s ({manifest['layers']} layers)")
+        print(f"{out}: {manifest['status']} in {manifest['wall_seconds']:.1f} s ({_layers(manifest['layers'])})")
     if manifest["status"] != "complete":
         print(f"torchcrack: error: {manifest.get('error')}", file=sys.stderr)
         return 1
+    return 0
+
+
+def _cmd_scenes(args) -> int:
+    from . import scenes
+    if args.copy:
+        name, dest = args.copy[0], args.copy[1] if len(args.copy) > 1 else "."
+        try:
+            print(scenes.copy(name, dest))
+        except (FileNotFoundError, FileExistsError) as e:
+            print(f"torchcrack: error: {e}", file=sys.stderr)
+            return 2
+        return 0
+    width = max(len(n) for n in scenes.names())
+    for n in scenes.names():
+        print(f"{n:<{width}}  {scenes.summary(n)}{'  (the default)' if n == scenes.DEFAULT else ''}")
     return 0
 
 
@@ -200,8 +222,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"torchcrack {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="simulate the layers of a config into a run directory")
-    r.add_argument("config", nargs="?", help="TOML config file (see configs/); with --resume, checked "
-                   "against the run's own config.toml")
+    r.add_argument("config", nargs="?", help="TOML config file, or a shipped scene by name (torchcrack scenes; "
+                   "default: quick); with --resume, checked against the run's own config.toml")
     r.add_argument("--resume", metavar="RUN_DIR", nargs="?", const=True,
                    help="continue the run in RUN_DIR (or in --out): a finished run is left as it is (exit 0 "
                         "if complete), a directory with no run yet is started from CONFIG; so one command line "
@@ -211,6 +233,9 @@ def parser() -> argparse.ArgumentParser:
                    help="override a config value (TOML syntax), repeatable")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_run)
+    sc = sub.add_parser("scenes", help="list the shipped scenes (ready configs), or copy one to edit it")
+    sc.add_argument("--copy", nargs="+", metavar=("NAME", "DEST"), help="copy scene NAME to DEST (default: here)")
+    sc.set_defaults(func=_cmd_scenes)
     st = sub.add_parser("status", help="complete / running / interrupted / failed, chunks and layers done")
     st.add_argument("run_dir")
     st.set_defaults(func=_cmd_status)

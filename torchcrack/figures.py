@@ -24,9 +24,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from . import atomic, config as config_mod, crackspeed, render, rundir, theory
+from . import atomic, config as config_mod, crackspeed, render, rundir, scenes, theory
 
-CONFIGS = Path(__file__).resolve().parent.parent / "configs" / "paper"
+CONFIGS = scenes.folder() / "paper"
 QUICK_C_END = 1.6
 QUICK_SEEDS = 2
 DPI = 80
