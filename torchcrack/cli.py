@@ -21,46 +21,29 @@ import argparse
 import signal
 import sys
 import threading
-import time
 
 from . import __version__
 
 
 class ProgressBar:
-    """C reached of C_end, triangles broken and ETA, on stderr (redrawn on a TTY, else a line every 10 s)."""
+    """The run's progress on stderr through tqdm: mean C reached of C_end, triangles broken,
+    layers finished, chunks done, elapsed time and tqdm's ETA (redrawn on a TTY, else a line
+    every 10 s). Called with the dicts :func:`torchcrack.rundir.run` reports."""
 
-    def __init__(self, stream=sys.stderr, width: int = 30):
-        self.stream, self.width = stream, width
-        self.tty = stream.isatty()
-        self.t0 = time.monotonic()
-        self.last = 0.0
+    def __init__(self, stream=sys.stderr):
+        from tqdm import tqdm
+        tty = stream.isatty()
+        self.bar = tqdm(total=1.0, file=stream, mininterval=0.25 if tty else 10.0, leave=True, dynamic_ncols=tty,
+                        bar_format="{percentage:3.0f}%|{bar}| {desc} [{elapsed}<{remaining}]", disable=None if tty else False)
 
     def __call__(self, info: dict) -> None:
-        now = time.monotonic()
-        if now - self.last < (0.25 if self.tty else 10.0):
-            return
-        self.last = now
-        frac = min(max(info["C"] / info["C_end"], 0.0), 1.0)
-        elapsed = now - self.t0
-        eta = elapsed * (1 - frac) / frac if frac > 0 else float("nan")
-        chunks = f" (chunks {info['chunks_done']}/{info['chunks']})" if info.get("chunks", 1) > 1 else ""
-        bar = "#" * int(frac * self.width) + "." * (self.width - int(frac * self.width))
-        line = (f"[{bar}] C {info['C']:.3f}/{info['C_end']:g}  broken {info['broken']}  "
-                f"layers {info['done']}/{info['layers']}{chunks}  elapsed {_fmt(elapsed)}  ETA {_fmt(eta)}")
-        self.stream.write(("\r" + line) if self.tty else line + "\n")
-        self.stream.flush()
+        chunks = f", chunks {info['chunks_done']}/{info['chunks']}" if info.get("chunks", 1) > 1 else ""
+        self.bar.set_description_str(f"C {info['C']:.3f}/{info['C_end']:g}, broken {info['broken']}, "
+                                     f"layers {info['done']}/{info['layers']}{chunks}", refresh=False)
+        self.bar.update(min(max(info["C"] / info["C_end"], 0.0), 1.0) - self.bar.n)
 
     def close(self) -> None:
-        if self.tty:
-            self.stream.write("\n")
-
-
-def _fmt(seconds: float) -> str:
-    if seconds != seconds:
-        return "?"
-    m, s = divmod(int(seconds), 60)
-    h, m = divmod(m, 60)
-    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
+        self.bar.close()
 
 
 def _layers(n: int) -> str:
