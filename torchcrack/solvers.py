@@ -5,7 +5,8 @@ Backends (``[run] solver``, :attr:`Settings.solver`):
   needs SuiteSparse from the system, e.g. Debian's ``libsuitesparse-dev``). Simplicial
   LL^T with CHOLMOD's fill-reducing ordering; a broken triangle is a rank-3 *downdate* of
   the factor itself (``update_inplace``), so the factor stays exact with no refactoring.
-- ``"cholespy"``: CHOLMOD bundled in cholespy's wheels (``pip install "torchcrack[cholespy]"``):
+- ``"cholespy"``: CHOLMOD bundled in cholespy's wheels, a base dependency of the package where
+  they exist (Linux x86_64 with glibc, macOS, Windows x64; ``"torchcrack[cholespy]"`` elsewhere):
   factor and solve only, no updates, so breaks go through the Woodbury identity.
 - ``"superlu"``: scipy's ``splu`` in symmetric mode, always there (the fallback).
 ``"auto"`` takes the first installed in that order (the measured order of speed,
