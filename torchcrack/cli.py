@@ -8,6 +8,8 @@
   torchcrack bench accuracy|speed|dataset|checkpoint|expert [--quick] [--whole-run] [--pairs N] [--out DIR]
                                                   -> torchcrack.bench.{accuracy,speed,dataset_cost,checkpoint,versus}.run
   torchcrack figures [--quick] [--only FIG ...] [--out DIR] [--set ...] -> torchcrack.figures.make
+  torchcrack measure IMAGE_OR_FOLDER... [--pixel-size S] [--out DIR]  -> torchcrack.compare.measure_files
+  torchcrack compare A B [--out DIR]                                  -> torchcrack.compare.compare
 Exit codes: 0 success, 1 a run failed (or its directory cannot be written), 2 bad input
 (config, arguments, a changed config on resume, a finished or live run directory),
 130 interrupted (Ctrl-C), 143 terminated (SIGTERM); both write checkpoints first.
@@ -176,6 +178,61 @@ def _cmd_figures(args) -> int:
     return 0
 
 
+def _image_options(args) -> dict:
+    return dict(threshold=args.threshold, invert=args.invert, min_area=args.min_area, close=args.close)
+
+
+def _cmd_measure(args) -> int:
+    from . import compare
+    files, missing = compare.expand(args.images)
+    for msg in missing:
+        print(f"torchcrack: error: {msg}", file=sys.stderr)
+    try:
+        s = compare.measure_files(files, 1.0 if args.pixel_size is None else args.pixel_size, progress=not args.quiet and len(files) > 1,
+                                  **_image_options(args))
+    except (ValueError, ImportError) as e:
+        print(f"torchcrack: error: {e}", file=sys.stderr)
+        return 2
+    for _, msg in s.errors:
+        print(f"torchcrack: error: {msg}", file=sys.stderr)
+    written = compare.write_measure(s, args.out)
+    print(f"{args.out}: {', '.join(p.name for p in written.values())} ({len(s.table)} images measured"
+          f"{f', {len(s.errors) + len(missing)} failed' if s.errors or missing else ''})")
+    return 2 if s.errors or missing else 0
+
+
+def _cmd_compare(args) -> int:
+    from . import compare
+    opts = _image_options(args)
+    try:
+        sets = [compare.measure_set(src, args.pixel_size, progress=not args.quiet, **opts) for src in (args.a, args.b)]
+    except (FileNotFoundError, ValueError, ImportError) as e:
+        print(f"torchcrack: error: {e}", file=sys.stderr)
+        return 2
+    failed = [msg for s in sets for _, msg in s.errors]
+    for msg in failed:
+        print(f"torchcrack: error: {msg}", file=sys.stderr)
+    if not all(len(s.table) for s in sets):
+        print(f"torchcrack: error: nothing measured in {' and '.join(s.name for s in sets if not len(s.table))}",
+              file=sys.stderr)
+        return 2
+    table = compare.compare(*sets)
+    compare.write_compare(table, *sets, args.out)
+    print(table[["statistic", "kind", "distance", "mean_a", "mean_b"]].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    print(f"{args.out}: compare.csv, compare.png, a.csv ({len(sets[0].table)} images), b.csv ({len(sets[1].table)} images)")
+    return 2 if failed else 0
+
+
+def _add_image_options(q) -> None:
+    q.add_argument("--pixel-size", type=float, help="side of a pixel in the units of areas and lengths "
+                   "(default 1; a dataset's own L / resolution for compare)")
+    q.add_argument("--threshold", type=float, help="crack = pixel value > THRESHOLD (default: nonzero)")
+    q.add_argument("--invert", action="store_true", help="cracks are the dark pixels")
+    q.add_argument("--min-area", type=int, default=16, help="smallest cell, pixels (default 16)")
+    q.add_argument("--close", type=int, default=0, help="close crack gaps up to 2 CLOSE pixels first (default 0)")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="torchcrack", description=__doc__.splitlines()[0])
     p.add_argument("--version", action="version", version=f"torchcrack {__version__}")
@@ -218,6 +275,17 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override every run's config, repeatable")
     f.add_argument("--quiet", action="store_true")
     f.set_defaults(func=_cmd_figures)
+    me = sub.add_parser("measure", help="pattern statistics of crack images: measure.csv, measure.png")
+    me.add_argument("images", nargs="+", metavar="IMAGE_OR_FOLDER")
+    me.add_argument("--out", default="runs/measure", help="output directory (default runs/measure)")
+    _add_image_options(me)
+    me.set_defaults(func=_cmd_measure)
+    co = sub.add_parser("compare", help="two sets of patterns (datasets, run dirs, image folders) compared")
+    co.add_argument("a")
+    co.add_argument("b")
+    co.add_argument("--out", default="runs/compare", help="output directory (default runs/compare)")
+    _add_image_options(co)
+    co.set_defaults(func=_cmd_compare)
     return p
 
 

@@ -219,9 +219,23 @@ def network(lattice: Lattice, labels: np.ndarray, n_cells: int, *, merge: float 
     key = np.unique(site * (n_reg + 1) + (reg + 1))       # distinct (site, region) pairs
     n_at = np.bincount(key // (n_reg + 1), minlength=N)
     jsites = np.nonzero(n_at >= 3)[0]
-    empty = Network(region=region, position=np.zeros((0, 2)), degree=np.zeros(0, int), angles=[],
-                    outside=np.zeros(0, bool), kind=np.zeros(0, "<U1"), corners=np.zeros(n_reg, int),
-                    vertices=np.zeros(n_reg, int), interior=interior)
+    return Network(region=region, interior=interior,
+                   **junctions(pts, bE, bl, br, jsites, n_reg, merge=merge, arm=arm))
+
+
+def junctions(pts: np.ndarray, bE: np.ndarray, bl: np.ndarray, br: np.ndarray, jsites: np.ndarray,
+              n_reg: int, *, merge: float, arm: float) -> dict:
+    """Steps 3-5 of the module docstring on any planar boundary graph (the lattice's, or an image's
+    pixel corners in torchcrack.imagestats): the junctions, their branches, angles and kinds.
+
+    pts (N, 2) vertex positions; bE (B, 2) boundary edges (vertex pairs) with the regions on
+    their two sides bl, br (B,) (region slots 0..n_reg-1, -1 = outside); jsites: the vertices
+    where three or more regions meet; merge, arm in the units of pts. Returns the Network fields
+    position, degree, angles, outside, kind, corners, vertices.
+    """
+    N = len(pts)
+    empty = dict(position=np.zeros((0, 2)), degree=np.zeros(0, int), angles=[], outside=np.zeros(0, bool),
+                 kind=np.zeros(0, "<U1"), corners=np.zeros(n_reg, int), vertices=np.zeros(n_reg, int))
     if len(jsites) == 0:
         return empty
     cluster = _clusters(pts[jsites], merge)
@@ -272,8 +286,10 @@ def network(lattice: Lattice, labels: np.ndarray, n_cells: int, *, merge: float 
         angles.append(sector)
         kinds.append("-" if degree[j] < 3 else "X" if degree[j] > 3 else
                      "T" if sector.max() >= T_ANGLE else "Y")
-    return Network(region=region, position=position, degree=degree, angles=angles, outside=outside,
-                   kind=np.array(kinds), corners=corners, vertices=vertices, interior=interior)
+    return dict(position=position, degree=degree, angles=angles, outside=outside, kind=np.array(kinds),
+                corners=corners, vertices=vertices)
+
+
 
 
 def _clusters(p: np.ndarray, radius: float) -> np.ndarray:
@@ -360,3 +376,10 @@ def snapshot(lattice: Lattice, broken: np.ndarray, slipping: np.ndarray | None =
 SCALARS = ("n_cells", "n_fragments", "area_mean", "area_median", "area_cv", "crack_length",
            "crack_area_fraction", "slipping_fraction", "sticky_area", "n_junctions", "n_T", "n_Y", "n_X",
            "junction_degree", "domokos_n", "domokos_n_star", "domokos_v")
+
+
+def from_image(source, pixel_size: float = 1.0, **options) -> dict:
+    """The statistics of a crack *image* (an (H, W) array or an image file), by the rules of this
+    module on pixels: :func:`torchcrack.imagestats.from_image` (needs the ``images`` extra)."""
+    from .imagestats import from_image as measure_image
+    return measure_image(source, pixel_size, **options)
