@@ -224,7 +224,7 @@ def measure(source, pixel_size: float = 1.0, *, threshold: float | None = None, 
     """Measure one crack image (module docstring): an (H, W) array or an image file.
 
     pixel_size: the side of a pixel in the units wanted for areas and lengths. min_area, close,
-    merge, arm in pixels (merge, arm default to 2.5 and 6 line widths, at least 3 and 8 pixels).
+    merge, arm in pixels (merge, arm default to 2.5 and 6 line widths, at least 3 and 15 pixels).
     close: the crack is closed (``skimage.morphology.closing``) with a (2 close + 1)^2 square
     first, which bridges gaps in a crack up to 2 close pixels wide (a mask rasterized from a
     lattice has zero-width pinches where two broken triangles share only a vertex).
@@ -258,7 +258,7 @@ def measure(source, pixel_size: float = 1.0, *, threshold: float | None = None, 
         width = float(2.0 * np.median(distance_transform_edt(crack)[skel]) - 1.0)
     w = width if np.isfinite(width) else 1.0
     merge = max(2.5 * w, 3.0) if merge is None else float(merge)
-    arm = max(6.0 * w, 8.0) if arm is None else float(arm)
+    arm = max(6.0 * w, 15.0) if arm is None else float(arm)
     if n_cells:
         # grow every cell over the crack and fragments to the nearest cell (step 4)
         region = segmentation.expand_labels(labels + 1, distance=H + W) - 1
