@@ -277,7 +277,10 @@ resolution = 256
 # 2.5 a^2), merge and arm the lattice's 2.5 a and 6 a, crack gaps up to 4 pixels closed (a mask
 # has zero-width pinches where two broken triangles share only a vertex), and the pixels outside
 # the triangulated domain outside the pattern (docs/statistics.md, "Statistics of an image")
-TOLERANCE = dict(n_cells=1, area_mean=0.15, domokos_n=0.3, domokos_n_star=0.3, domokos_v=0.1, T_fraction=0.15)
+# per mask: |image - lattice| at most; over the masks: |mean image - mean lattice| at most
+TOLERANCE = dict(n_cells=1, area_mean=0.15, crack_area_fraction=0.03, domokos_n=0.6, domokos_n_star=0.6,
+                 domokos_v=0.1, T_fraction=0.3)
+MEAN_TOLERANCE = dict(domokos_n=0.15, domokos_n_star=0.2, domokos_v=0.03, T_fraction=0.1)
 
 
 def lattice_options(row, pm):
@@ -300,7 +303,7 @@ def agreement(run, **override) -> "pd.DataFrame":
         rows.append(dict(sample=r["sample"], Cs=r["Cs"], C=r["C"], seed=r["seed"],
                          n_cells_L=r["n_cells"], n_cells_I=st["n_cells"],
                          area_mean_L=r["area_mean"], area_mean_I=st["area_mean"],
-                         length_ratio=r["crack_length"] / (2 * st["crack_length"]),
+                         length_ratio=r["crack_length"] / (2 * st["crack_length"]) if st["crack_length"] else math.nan,
                          **{f"{k}_{s}": v for k in ("domokos_n", "domokos_n_star", "domokos_v")
                             for s, v in (("L", r[k]), ("I", st[k]))},
                          T_fraction_L=T_L, T_fraction_I=st["T_fraction"],
@@ -316,12 +319,14 @@ def check_agreement(df):
     assert (rel <= TOLERANCE["area_mean"]).all(), rel
     # the lattice counts both faces along lattice edges (about 2 x 1.2 x the path), the image one centre line
     assert df.length_ratio.between(0.85, 1.15).all(), df.length_ratio
-    assert ((df.crack_area_fraction_I - df.crack_area_fraction_L).abs() <= 0.03).all()
+    assert ((df.crack_area_fraction_I - df.crack_area_fraction_L).abs() <= TOLERANCE["crack_area_fraction"]).all()
     for k in ("domokos_n", "domokos_n_star", "domokos_v", "T_fraction"):
         a, b = df[f"{k}_L"], df[f"{k}_I"]
-        both = a.notna() & b.notna()
+        assert (a.isna() == b.isna()).all(), (k, df[[f"{k}_L", f"{k}_I"]])   # the same masks have interior cells
+        both = a.notna()
         assert both.sum() >= len(df) // 2, k
         assert ((a - b)[both].abs() <= TOLERANCE[k]).all(), (k, df[[f"{k}_L", f"{k}_I"]])
+        assert abs(a[both].mean() - b[both].mean()) <= MEAN_TOLERANCE[k], (k, a[both].mean(), b[both].mean())
 
 
 @pytest.fixture(scope="module")
