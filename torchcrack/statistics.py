@@ -290,8 +290,6 @@ def junctions(pts: np.ndarray, bE: np.ndarray, bl: np.ndarray, br: np.ndarray, j
                 corners=corners, vertices=vertices)
 
 
-
-
 def _clusters(p: np.ndarray, radius: float) -> np.ndarray:
     """Cluster index (J,) of points (J, 2): each point joins the first cluster whose first point is
     within ``radius``, else starts a new one. Unlike single linkage this cannot chain along a band
