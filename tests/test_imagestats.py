@@ -72,7 +72,8 @@ def voronoi(n_points, size, seed=1, lloyd=30):
     return segs, p, polys
 
 
-RESOLUTIONS = (1, 2)        # geometry scaled by 1 and 2 (240 and 480 pixels a side)
+# geometry scaled by 1 and 2 (240 and 480 pixels a side); the larger one with -m slow
+RESOLUTIONS = (1, pytest.param(2, marks=pytest.mark.slow))
 WIDTHS = (1, 4)             # line width in pixels
 
 
@@ -227,6 +228,21 @@ def test_empty_and_all_crack_images_have_defined_values():
     assert I.from_image(dot)["n_fragments"] == 1 and I.from_image(dot, min_area=9)["n_cells"] == 1
 
 
+def test_separate_cuts_narrow_necks_and_keeps_every_pixel():
+    """Two intact squares joined by a neck 1 or 2 pixels wide: one cell; with separate = 1 two,
+    their areas summing to every intact pixel (none turned to crack); a neck 3 wide stays."""
+    for neck, want in ((1, 2), (2, 2), (3, 1)):
+        m = np.ones((40, 70), bool)
+        m[5:35, 5:30] = m[5:35, 40:65] = False              # two 30 x 25 squares
+        m[18:18 + neck, 30:40] = False                       # the neck, 10 long
+        assert I.from_image(m)["n_cells"] == 1
+        st = I.from_image(m, separate=1)
+        assert st["n_cells"] == want and sum(st["cell_areas"]) == (~m).sum(), (neck, st["cell_areas"])
+        assert st["n_fragments"] == 0 and st["crack_area_fraction"] == m.mean()
+    with pytest.raises(ValueError, match="separate"):
+        I.from_image(m, separate=-1)
+
+
 def test_inputs(tmp_path):
     img = (draw(grid(30, (120, 120)), (120, 120), 2) * 200).astype(np.uint8)
     Image.fromarray(img).save(tmp_path / "g.png")
@@ -264,6 +280,7 @@ mu = 1.0
 [run]
 name = "agree"
 C_end = 3.0
+dt_max = 0.01
 snapshots = [2.0, 3.0]
 images = false
 [sweep]
@@ -273,19 +290,26 @@ seed = [0, 1]
 [dataset]
 resolution = 256
 """
-# the image rules for masks of a lattice of spacing a pixels: cells of >= 5 triangles (about
-# 2.5 a^2), merge and arm the lattice's 2.5 a and 6 a, crack gaps up to 4 pixels closed (a mask
-# has zero-width pinches where two broken triangles share only a vertex), and the pixels outside
-# the triangulated domain outside the pattern (docs/statistics.md, "Statistics of an image")
+# (dt_max 10 times the default: the same breaking, located by bisection, in 5 times fewer steps)
+# the image rules for masks of a lattice of spacing a pixels: cells of >= 2.5 a^2 pixels (the
+# lattice's min_triangles = 5 are 2.2 a^2 on average), separated where joined only through a
+# neck under 3 pixels (a mask opens 1-2 pixel necks where two intact triangles share only a
+# vertex), merge and arm the lattice's 2.5 a and 6 a, and the pixels outside the triangulated
+# domain outside the pattern (docs/statistics.md, "Statistics of an image")
 # per mask: |image - lattice| at most; over the masks: |mean image - mean lattice| at most
-TOLERANCE = dict(n_cells=1, area_mean=0.15, crack_area_fraction=0.03, domokos_n=0.6, domokos_n_star=0.6,
-                 domokos_v=0.1, T_fraction=0.3)
+TOLERANCE = dict(n_cells=1, area_mean=0.08, crack_area_fraction=0.005, domokos_n=0.4, domokos_n_star=0.6,
+                 domokos_v=0.15, T_fraction=0.3)
 MEAN_TOLERANCE = dict(domokos_n=0.15, domokos_n_star=0.2, domokos_v=0.03, T_fraction=0.1)
+# cells counted equal in at least this share of the masks: a lattice feature under a pixel
+# (a crack of sliver triangles with no pixel centre, a joint along an edge under 2 pixels
+# long) is not in the mask (docs/statistics.md)
+CELLS_EQUAL = 0.9
+LENGTH_RATIO = (0.85, 1.05)
 
 
 def lattice_options(row, pm):
     a = row["resolution"] / row["n"]
-    return dict(min_area=int(round(2.5 * a * a)), close=2, valid=pm.triangle >= 0, merge=2.5 * a, arm=6 * a)
+    return dict(min_area=int(round(2.5 * a * a)), separate=1, valid=pm.triangle >= 0, merge=2.5 * a, arm=6 * a)
 
 
 def agreement(run, **override) -> "pd.DataFrame":
@@ -311,14 +335,33 @@ def agreement(run, **override) -> "pd.DataFrame":
     return pd.DataFrame(rows)
 
 
+def summary(df) -> str:
+    """The docs' agreement table column for the masks of ``df`` (printed by the slow test, -s)."""
+    d = df.n_cells_I - df.n_cells_L
+    rel = ((df.area_mean_I - df.area_mean_L) / df.area_mean_L).abs()
+    caf = df.crack_area_fraction_I - df.crack_area_fraction_L
+    out = [f"cells equal in {(d == 0).sum()} of {len(df)}, max |image - lattice| {d.abs().max()}; "
+           f"{df.n_cells_L.sum()} lattice, {df.n_cells_I.sum()} image",
+           f"mean cell area: median {rel.median():.1%}, max {rel.max():.1%}",
+           f"crack_length / (2 centre line): {df.length_ratio.min():.3f}-{df.length_ratio.max():.3f}, "
+           f"median {df.length_ratio.median():.3f}",
+           f"crack area fraction: image - lattice {caf.mean():+.4f} on average, max {caf.abs().max():.4f}"]
+    for k in ("domokos_n", "domokos_n_star", "domokos_v", "T_fraction"):
+        a, b = df[f"{k}_L"], df[f"{k}_I"]
+        both = a.notna() & b.notna()
+        out.append(f"{k} ({both.sum()} masks): lattice {a[both].mean():.3f}, image {b[both].mean():.3f}, "
+                   f"max {(a - b)[both].abs().max():.3f}")
+    return "\n".join(out)
+
+
 def check_agreement(df):
     """The tolerances the docs' agreement table states."""
     d = (df.n_cells_I - df.n_cells_L).abs()
-    assert (d <= TOLERANCE["n_cells"]).all() and (d == 0).mean() >= 0.7, df[["n_cells_L", "n_cells_I"]]
+    assert (d <= TOLERANCE["n_cells"]).all() and (d == 0).mean() >= CELLS_EQUAL, df[["n_cells_L", "n_cells_I"]]
     rel = ((df.area_mean_I - df.area_mean_L) / df.area_mean_L).abs()
     assert (rel <= TOLERANCE["area_mean"]).all(), rel
     # the lattice counts both faces along lattice edges (about 2 x 1.2 x the path), the image one centre line
-    assert df.length_ratio.between(0.85, 1.15).all(), df.length_ratio
+    assert df.length_ratio.between(*LENGTH_RATIO).all(), df.length_ratio
     assert ((df.crack_area_fraction_I - df.crack_area_fraction_L).abs() <= TOLERANCE["crack_area_fraction"]).all()
     for k in ("domokos_n", "domokos_n_star", "domokos_v", "T_fraction"):
         a, b = df[f"{k}_L"], df[f"{k}_I"]
@@ -340,10 +383,13 @@ def test_image_statistics_of_masks_agree_with_the_lattice(agree_run):
     check_agreement(agreement(agree_run))
 
 
-def test_agreement_fails_with_a_wrong_cell_threshold(agree_run):
-    """The agreement is no accident of loose tolerances: every intact speck a cell, it fails."""
+@pytest.mark.parametrize("wrong", [dict(min_area=1), dict(min_area=40), dict(separate=0)],
+                         ids=["every-speck-a-cell", "one-a-squared", "no-separation"])
+def test_agreement_fails_with_a_wrong_cell_rule(agree_run, wrong):
+    """The agreement is no accident of loose tolerances: with every intact speck a cell, cells
+    from a^2 (2.3 triangles), or the pinches left joined, it fails."""
     with pytest.raises(AssertionError):
-        check_agreement(agreement(agree_run, min_area=1, close=0))
+        check_agreement(agreement(agree_run, **wrong))
 
 
 def test_two_halves_compare_close_two_cs_ranges_far(agree_run):
@@ -376,7 +422,8 @@ def test_measure_command(tmp_path, capsys):
     import pandas as pd
     t = pd.read_csv(out / "measure.csv")
     assert list(t.n_cells) == [36, 16, 9] and (t.pixel_size == 0.1).all() and (out / "measure.png").exists()
-    assert main(["measure", str(folder / "g0.png"), "--out", str(out), "--quiet"]) == 0
+    assert main(["measure", str(folder / "g0.png"), "--separate", "1", "--out", str(out), "--quiet"]) == 0
+    assert list(pd.read_csv(out / "measure.csv").n_cells) == [36]
 
 
 def test_compare_command(tmp_path, capsys):
@@ -399,10 +446,12 @@ def test_compare_command(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_dataset_small_masks_agree_with_the_lattice(tmp_path):
-    """The docs' agreement table: every mask of configs/dataset_small.toml (48, about a minute)."""
+    """The docs' agreement table: every cracked mask of configs/dataset_small.toml (30 of 48; 1-4 minutes
+    on 2 shared cores; its numbers: python -m pytest -m slow tests/test_imagestats.py -k dataset_small -s)."""
     from pathlib import Path
     cfg = config.load(Path(__file__).parents[1] / "configs" / "dataset_small.toml", ['dataset.fields=[]'])
     run = rundir.run(cfg, tmp_path / "run")
     df = agreement(run)
     cracked = df[df.n_cells_L > 1]
+    print(summary(cracked))
     check_agreement(cracked)

@@ -179,7 +179,8 @@ def _cmd_figures(args) -> int:
 
 
 def _image_options(args) -> dict:
-    return dict(threshold=args.threshold, invert=args.invert, min_area=args.min_area, close=args.close)
+    return dict(threshold=args.threshold, invert=args.invert, min_area=args.min_area, close=args.close,
+                separate=args.separate)
 
 
 def _cmd_measure(args) -> int:
@@ -230,6 +231,8 @@ def _add_image_options(q) -> None:
     q.add_argument("--invert", action="store_true", help="cracks are the dark pixels")
     q.add_argument("--min-area", type=int, default=16, help="smallest cell, pixels (default 16)")
     q.add_argument("--close", type=int, default=0, help="close crack gaps up to 2 CLOSE pixels first (default 0)")
+    q.add_argument("--separate", type=int, default=0,
+                   help="cells joined only through a neck under 2 SEPARATE + 1 pixels are two (default 0)")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

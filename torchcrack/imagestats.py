@@ -14,6 +14,13 @@ per image; areas are in pixel_size**2, lengths in pixel_size (1.0: pixels). ``mi
 2. Cells. Connected components of intact pixels, 4-connected (two intact pixels touching only
    at a corner are separated by the crack, which is 8-connected): ``skimage.measure.label``.
    Components of fewer than ``min_area`` pixels are fragments, not cells (as min_triangles).
+   With ``separate`` = s > 0, regions joined only through a neck narrower than 2 s + 1 pixels
+   are separate cells: the seeds are the 4-connected components of the intact pixels whose
+   (2 s + 1)^2 square is all intact (``scipy.ndimage.binary_erosion``; beyond the border and
+   outside ``valid`` are not intact), and every intact pixel joins the seed whose flood,
+   ordered by the distance to the crack and kept inside the intact pixels, reaches it first
+   (``skimage.segmentation.watershed``); no pixel changes side. An intact piece with no seed
+   (thinner than 2 s + 1 everywhere) is a fragment.
 3. Crack length: the length of the crack's one-pixel centre line, ``skimage.morphology.
    skeletonize`` of the crack mask, each pair of 8-neighbours on it counted once (1 across
    an edge, sqrt 2 across a corner where no edge path joins them). The mask is padded by edge
@@ -175,19 +182,38 @@ class ImageMeasure:
     stats: dict = field(repr=False)
 
 
-def cells(crack: np.ndarray, min_area: int = MIN_AREA, valid: np.ndarray | None = None
-          ) -> tuple[np.ndarray, np.ndarray, int]:
-    """Cell labels (H, W) (-1: crack, fragment or not valid; cells numbered by area, descending),
-    the cell areas in pixels (n_cells,), and the number of fragments (components < min_area)."""
-    measure_, _, _ = _skimage()
+def cells(crack: np.ndarray, min_area: int = MIN_AREA, valid: np.ndarray | None = None,
+          separate: int = 0) -> tuple[np.ndarray, np.ndarray, int]:
+    """Cells of a crack mask (H, W) bool (module docstring, step 2).
+
+    min_area and separate in pixels; valid: optional (H, W) bool, pixels outside it are not
+    material. Returns the cell labels (H, W) int (-1: crack, fragment or not valid; cells
+    numbered by area, descending), the cell areas in pixels (n_cells,), and the number of
+    fragments (pieces of intact pixels that are not cells).
+    """
+    measure_, _, segmentation = _skimage()
     intact = ~crack if valid is None else ~crack & valid
-    lab = measure_.label(intact, connectivity=1)            # 0 = crack, 1..K components
+    if separate:
+        # seeds: the intact pixels whose (2 s + 1)^2 square is all intact (beyond the border
+        # and outside valid count as not intact); every intact pixel joins the seed its flood
+        # reaches first, the flood ordered by the distance to the crack and kept inside intact
+        from scipy.ndimage import binary_erosion, distance_transform_edt
+        k = int(separate)
+        core = binary_erosion(np.pad(intact, k + 1), np.ones((2 * k + 1,) * 2, bool))[k + 1:-k - 1, k + 1:-k - 1]
+        seeds = measure_.label(core, connectivity=1)
+        lab = segmentation.watershed(-distance_transform_edt(intact), seeds, mask=intact, connectivity=1)
+        # intact pieces thinner than 2 s + 1 everywhere hold no seed: fragments, one per piece
+        unseeded = measure_.label(intact & (lab == 0), connectivity=1).max()
+    else:
+        lab = measure_.label(intact, connectivity=1)            # 0 = crack, 1..K components
+        unseeded = 0
     area = np.bincount(lab.ravel())[1:]
+    present = area > 0
     big = area >= min_area
     order = np.argsort(-area[big], kind="stable")
     relabel = np.full(len(area) + 1, -1)
     relabel[1:][np.nonzero(big)[0][order]] = np.arange(big.sum())
-    return relabel[lab], area[big][order], int((~big).sum())
+    return relabel[lab], area[big][order], int((present & ~big).sum()) + int(unseeded)
 
 
 def _graph(slot: np.ndarray):
@@ -219,15 +245,20 @@ def _graph(slot: np.ndarray):
 
 
 def measure(source, pixel_size: float = 1.0, *, threshold: float | None = None, invert: bool = False,
-            min_area: int = MIN_AREA, close: int = 0, valid=None, merge: float | None = None,
-            arm: float | None = None) -> ImageMeasure:
+            min_area: int = MIN_AREA, close: int = 0, separate: int = 0, valid=None,
+            merge: float | None = None, arm: float | None = None) -> ImageMeasure:
     """Measure one crack image (module docstring): an (H, W) array or an image file.
 
     pixel_size: the side of a pixel in the units wanted for areas and lengths. min_area, close,
-    merge, arm in pixels (merge, arm default to 2.5 and 6 line widths, at least 3 and 15 pixels).
+    separate, merge, arm in pixels (merge, arm default to 2.5 and 6 line widths, at least 3 and 15 pixels).
     close: the crack is closed (``skimage.morphology.closing``) with a (2 close + 1)^2 square
     first, which bridges gaps in a crack up to 2 close pixels wide (a mask rasterized from a
-    lattice has zero-width pinches where two broken triangles share only a vertex).
+    lattice has zero-width pinches where two broken triangles share only a vertex); it turns
+    the intact pixels of the gap into crack.
+    separate: intact regions joined only through a neck narrower than 2 separate + 1 pixels
+    are separate cells (module docstring, step 2); no pixel changes side, so areas and the
+    crack are kept (a mask rasterized from a lattice opens 1-2 pixel necks where two intact
+    triangles share only a vertex).
     valid: optional (H, W) bool region of interest; pixels outside it are the outside of the
     pattern, as beyond the image border (e.g. the pixels a lattice does not cover).
     """
@@ -237,6 +268,8 @@ def measure(source, pixel_size: float = 1.0, *, threshold: float | None = None, 
         raise ValueError(f"min_area must be >= 1 pixel, got {min_area!r}")
     if close < 0:
         raise ValueError(f"close must be >= 0 pixels, got {close!r}")
+    if separate < 0 or separate != int(separate):
+        raise ValueError(f"separate must be a whole number of pixels >= 0, got {separate!r}")
     _, morphology, segmentation = _skimage()
     crack = crack_mask(source, threshold, invert)
     H, W = crack.shape
@@ -248,7 +281,7 @@ def measure(source, pixel_size: float = 1.0, *, threshold: float | None = None, 
         crack = morphology.closing(crack, np.ones((2 * close + 1,) * 2, bool))
     if valid is not None:
         crack &= valid
-    labels, areas, n_frag = cells(crack, min_area, valid)
+    labels, areas, n_frag = cells(crack, min_area, valid, separate)
     n_cells = len(areas)
     skel, length = centre_line(crack)
     width = float("nan")
@@ -313,7 +346,7 @@ def from_image(source, pixel_size: float = 1.0, **options) -> dict:
     """Statistics of one crack image as a flat dict (the names of :func:`torchcrack.statistics.snapshot`).
 
     source: an (H, W) array (crack = nonzero, or > threshold) or an image file path; options:
-    the keywords of :func:`measure` (threshold, invert, min_area, close, valid, merge, arm).
+    the keywords of :func:`measure` (threshold, invert, min_area, close, separate, valid, merge, arm).
     Scalars (:data:`SCALARS`): n_cells, n_fragments, area_mean, area_median, area_cv (areas in
     pixel_size**2), crack_length (centre line, pixel_size), crack_area_fraction, n_junctions,
     n_T, n_Y, n_X, junction_degree (all junctions), T_fraction = n_T / (n_T + n_Y), domokos_n,
