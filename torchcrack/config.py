@@ -9,7 +9,8 @@ Tables and keys (defaults in the dataclasses below, units in SPEC §1):
   [sweep]   mu, tau, Cs, seed: lists; their cartesian product is the batch (a key
             left out takes the single value of [model] / [lattice]); or a random design:
             samples = N, root_seed, and mu, tau, Cs as ranges {min, max, log} (torchcrack.design)
-  [dataset] write, resolution, fields, min_triangles   (torchcrack.dataset)
+  [dataset] write, resolution, fields, min_triangles   (torchcrack.dataset),
+            splits = {train, validation, test}, holdout = boxes   (torchcrack.splits)
 Unknown tables or keys, wrong types and values out of range raise :class:`ConfigError`
 with a one-line message naming the key and the allowed range.
 """
@@ -21,7 +22,7 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from . import design, lattice, rules, state
+from . import design, lattice, rules, splits as splits_mod, state
 from .design import Range
 from .executor import EXECUTORS
 from .stepping import SETTINGS_RULES, Settings, run_notes  # noqa: F401 (run_notes: for rundir)
@@ -88,6 +89,8 @@ class DatasetConfig:
     resolution: int = 256
     fields: tuple[str, ...] = ()
     min_triangles: int = 5
+    splits: splits_mod.Splits = splits_mod.Splits()      # fractions of the layers (torchcrack.splits)
+    holdout: tuple[splits_mod.Box, ...] = ()            # parameter boxes held out as split "holdout"
 
 
 @dataclass(frozen=True)
@@ -183,6 +186,10 @@ def from_dict(data: dict) -> Config:
             if table == "sweep" and key in design.PARAMS and isinstance(v, dict):
                 kw[key] = design.parse_range(key, v)
                 continue
+            if table == "dataset" and key in ("splits", "holdout"):
+                parse = splits_mod.parse_splits if key == "splits" else splits_mod.parse_holdout
+                kw[key] = parse(v, ConfigError)
+                continue
             typ = eval(types[key]) if isinstance(types[key], str) else types[key]
             if table == "sweep" and key in design.PARAMS:
                 typ = tuple[float, ...]
@@ -245,6 +252,8 @@ def to_toml(cfg: Config) -> str:
         for k, v in dataclasses.asdict(getattr(cfg, table)).items():
             if table == "sweep" and k == "samples" and v == 0:
                 continue                          # no samples key: a cartesian design
+            if table == "dataset" and k == "holdout":
+                v = [b.as_toml() for b in cfg.dataset.holdout]
             out.append(f"{k} = {_toml_value(v)}")
         out.append("")
     return "\n".join(out)

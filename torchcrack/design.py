@@ -5,13 +5,19 @@ product, in that order (mu slowest); a key left out takes the [model] / [lattice
 
 Random: ``[sweep] samples = N`` and a range per swept parameter, an inline table
 ``{min = ..., max = ..., log = false}`` (log = true: uniform in log, min > 0); parameters
-without a range take the [model] value. Member i's values and lattice seed come from
-``root_seed`` and i alone: parameter k (mu 0, tau 1, Cs 2, lattice seed 3) is drawn from
+without a range take the [model] value. Member i's values come from ``root_seed`` and i
+alone: parameter k (mu 0, tau 1, Cs 2) is drawn from
 ``numpy.random.SeedSequence(entropy=root_seed, spawn_key=(i, k))``, the stream that
-``SeedSequence(root_seed).spawn(i + 1)[i].spawn(k + 1)[k]`` gives. So a member's values do
-not depend on N, on the order members run, on chunks or workers, or on which members
-already ran; adding a range leaves the other parameters' draws unchanged. Each member
-has its own lattice seed (uint32), hence its own lattice and its own batch.
+``SeedSequence(root_seed).spawn(i + 1)[i].spawn(k + 1)[k]`` gives (stream 3 is reserved,
+stream 4 is the member's split, :mod:`torchcrack.splits`). So a member's values do not
+depend on N, on the order members run, on chunks or workers, or on which members already
+ran; adding a range leaves the other parameters' draws unchanged.
+
+Lattices: every member shares the ``[lattice] seed`` lattice, so the members run in batches
+of ``[run] batch_size`` (torchcrack.chunk groups members by lattice seed). A design that asks
+for lattice seeds, ``[sweep] seed = [s0, s1, ...]``, deals them round robin: member i gets
+``seed[i % len(seed)]`` (again i alone), and each seed's members share that seed's lattice.
+A list with one seed per member gives every member its own lattice (and its own batch).
 """
 from __future__ import annotations
 
@@ -21,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import rules, state
+from . import rules
 
 PARAMS = ("mu", "tau", "Cs")
 STREAM = {"mu": 0, "tau": 1, "Cs": 2, "seed": 3}
@@ -54,8 +60,8 @@ def check_range(key: str, r: Range, prefix: str = "", error: type[Exception] = V
     log) and the parameter's own ([model], ``Layers.of``) rule on both bounds.
     """
     rules.check_all(rules.RANGE, r, lambda k: f"{prefix}{key}.{k}", error)
-    for k in ("min", "max"):                 # the same bounds as Layers.of and [model]
-        state.RULES[key].check(getattr(r, k), None, f"{prefix}{key}.{k}", error)
+    for k in ("min", "max"):                 # the same bounds as Layers.of and [model], finite
+        rules.RANGE_BOUND[key].check(getattr(r, k), None, f"{prefix}{key}.{k}", error)
 
 
 def parse_range(key: str, value: dict) -> Range:
@@ -90,32 +96,32 @@ def validate(sweep, given: set[str]) -> None:
         if random and not isinstance(v, Range) and len(v):
             raise _error(f"[sweep] {key} must be a range {{min, max}} in a random design "
                          f"(samples = {sweep.samples}), got the list {list(v)!r}")
-    if random and len(sweep.seed):
-        raise _error("[sweep] seed cannot be a list in a random design: each member's lattice seed "
-                     "is drawn from root_seed")
 
 
 def _uniform(root: int, index: int, stream: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy=root, spawn_key=(index, stream))))
 
 
-def random_member(root_seed: int, index: int, ranges: dict[str, Range], fixed: dict) -> dict:
-    """Member ``index`` of a random design: ``fixed`` (mu, tau, Cs) overridden by draws from ``ranges``."""
+def random_member(root_seed: int, index: int, ranges: dict[str, Range], fixed: dict,
+                  seeds: tuple[int, ...] = ()) -> dict:
+    """Member ``index`` of a random design: ``fixed`` (mu, tau, Cs and the lattice ``seed``, 0 when
+    absent) overridden by draws from ``ranges``; with ``seeds``, the lattice seed ``seeds[index % len]``."""
     m = dict(member=index, **{k: fixed[k] for k in PARAMS})
     for key, r in ranges.items():
         m[key] = r.value(float(_uniform(root_seed, index, STREAM[key]).random()))
-    m["seed"] = int(np.random.SeedSequence(entropy=root_seed, spawn_key=(index, STREAM["seed"])).generate_state(1)[0])
+    m["seed"] = int(seeds[index % len(seeds)]) if len(seeds) else int(fixed.get("seed", 0))
     return m
 
 
-def random_design(root_seed: int, samples: int, ranges: dict[str, Range], fixed: dict) -> list[dict]:
+def random_design(root_seed: int, samples: int, ranges: dict[str, Range], fixed: dict,
+                  seeds: tuple[int, ...] = ()) -> list[dict]:
     """Members 0 .. samples - 1 of a random design (:func:`random_member`), after checking
     ``samples``, ``root_seed`` and each range (ValueError naming the argument, e.g. ``Cs.min``)."""
     rules.SAMPLES.check(samples)
     rules.ROOT_SEED.check(root_seed)
     for key, r in ranges.items():
         check_range(key, r)
-    return [random_member(root_seed, i, ranges, fixed) for i in range(samples)]
+    return [random_member(root_seed, i, ranges, fixed, seeds) for i in range(samples)]
 
 
 def members(cfg) -> list[dict]:
@@ -123,8 +129,8 @@ def members(cfg) -> list[dict]:
     sw = cfg.sweep
     if sw.samples >= 1:
         ranges = {k: getattr(sw, k) for k in PARAMS if isinstance(getattr(sw, k), Range)}
-        fixed = dict(mu=cfg.model.mu, tau=cfg.model.tau, Cs=cfg.model.Cs)
-        return random_design(sw.root_seed, sw.samples, ranges, fixed)
+        fixed = dict(mu=cfg.model.mu, tau=cfg.model.tau, Cs=cfg.model.Cs, seed=cfg.lattice.seed)
+        return random_design(sw.root_seed, sw.samples, ranges, fixed, sw.seed)
     axes = [sw.mu or (cfg.model.mu,), sw.tau or (cfg.model.tau,), sw.Cs or (cfg.model.Cs,),
             sw.seed or (cfg.lattice.seed,)]
     return [dict(member=i, mu=mu, tau=tau, Cs=Cs, seed=seed)

@@ -133,6 +133,8 @@ RANGE = (Rule("min", lambda v, _: _finite(v), "a finite number"),
          Rule("max", lambda v, _: _finite(v), "a finite number"),
          Rule("min", lambda v, r: v <= r.max, lambda r: f"<= max = {r.max:g}"),
          Rule("min", lambda v, r: v > 0 or not r.log, "> 0 with log = true"))
+# a range's bounds: the parameter's own rule, finite (Cs = inf is a sticky bottom, not a bound)
+RANGE_BOUND = {"mu": MU, "tau": TAU, "Cs": positive("Cs")}
 
 # ---- [dataset] (dataset.Writer, statistics.cells); the field names are dataset.FIELDS' keys
 RESOLUTION = Rule("resolution", lambda v, _: _integer(v) and 8 <= v <= 4096, "an integer in [8, 4096]")
