@@ -93,7 +93,11 @@ def _cmd_run(args) -> int:
     for note in manifest.get("resumes", [])[-1:]:
         if args.resume is not None and note.get("stale_lock"):
             print(f"torchcrack: note: took over a stale lock ({note['stale_lock']})", file=sys.stderr)
-    print(f"{out}: {manifest['status']} in {manifest['wall_seconds']:.1f} s ({manifest['layers']} layers)")
+    ds = manifest.get("dataset") or {}
+    data = (f"; dataset: {ds['samples']} samples ({', '.join(f'{k} {v}' for k, v in ds['splits'].items())}), "
+            f"{ds['uncracked_layers']} layers uncracked at their last snapshot, {ds['rows_missing_stats']} rows "
+            f"missing a statistic (see the card)") if "splits" in ds else ""
+    print(f"{out}: {manifest['status']} in {manifest['wall_seconds']:.1f} s ({manifest['layers']} layers){data}")
     if manifest["status"] != "complete":
         print(f"torchcrack: error: {manifest.get('error')}", file=sys.stderr)
         return 1
@@ -128,7 +132,7 @@ def _cmd_stats(args) -> int:
         print(f"torchcrack: error: {e}", file=sys.stderr)
         return 2
     print(runstats.summary(df))
-    print(f"{args.run_dir}: stats.csv ({len(df)} snapshots), stats.png")
+    print(f"{runstats.run_dir_of(args.run_dir)}: stats.csv ({len(df)} snapshots), stats.png")
     return 0
 
 
@@ -193,7 +197,7 @@ def parser() -> argparse.ArgumentParser:
     st.add_argument("run_dir")
     st.set_defaults(func=_cmd_status)
     s = sub.add_parser("stats", help="pattern statistics of a run directory: stats.csv, stats.png")
-    s.add_argument("run_dir", help="a run directory (runs/<name>_<time>)")
+    s.add_argument("run_dir", help="a run directory (runs/<name>_<time>) or its dataset/")
     s.set_defaults(func=_cmd_stats)
     t = sub.add_parser("theory1d", help="1D model: closed forms vs the spring chain, Figs. 3-4")
     t.add_argument("--out", default="runs/theory1d", help="output directory (default runs/theory1d)")

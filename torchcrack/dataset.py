@@ -1,23 +1,32 @@
-"""The dataset of a run: ``RUN/dataset/`` in the Hugging Face ``imagefolder`` layout.
+"""The dataset of a run: ``RUN/dataset/`` in the Hugging Face ``imagefolder`` layout, split by layer.
 
-Layout (every file written atomically; ``metadata`` last, so a row never points at a
-missing file):
-  masks/{sample:06d}.png     crack mask, R x R uint8 (cracks 255 on 0), see torchcrack.raster
-  fields/{sample:06d}.npy    float32 (F, R, R), the ``[dataset] fields`` in the order of the
-                             row's ``fields`` column (only when fields are asked for); one file
-                             per sample, so a loader reads one sample without the rest
-  metadata.parquet           one row per snapshot (``metadata.jsonl`` where pyarrow is absent):
-                             :data:`COLUMNS` and the statistics of torchcrack.statistics.snapshot
-  series.parquet             the time series of every layer, long format (series.csv's columns)
-  overview.png               the final masks in a grid ordered by the swept parameters
-  config.toml                the resolved config that regenerates the dataset
-  README.md                  dataset card, with the YAML header the Hub reads
-  .rows/{sample:06d}.json    each row as its snapshot arrives (kept: hidden from loaders)
+Layout (every file written atomically; the tables last, so a row never points at a missing
+file). SPLIT is the layer's split (torchcrack.splits: train, validation, test, holdout):
+  SPLIT/masks/{sample:06d}.png     crack mask, R x R uint8, 255 on crack pixels, 0 elsewhere (torchcrack.raster)
+  SPLIT/cells/{sample:06d}.png     cell instance labels, R x R uint16: k >= 1 on the pixels of the
+                                   cell that torchcrack.statistics.cells counts as cell k - 1 (cells by
+                                   descending area), 0 on crack, fragment and outside pixels
+  SPLIT/skeleton/{sample:06d}.png  one-pixel crack centre lines, R x R uint8 255 / 0
+                                   (skimage.morphology.skeletonize of the mask; only with scikit-image)
+  SPLIT/fields/{sample:06d}.npy    float32 (F, R, R), the ``[dataset] fields`` in the order of the row's
+                                   ``fields`` column, 0 on crack pixels and outside (the mask is the
+                                   validity channel): finite and bounded everywhere
+  SPLIT/metadata.parquet           the rows of the split, file names relative to SPLIT/ (what
+                                   ``load_dataset("imagefolder", data_dir=...)`` reads per split)
+  metadata.parquet                 every row (``metadata.jsonl`` where pyarrow is absent), file names
+                                   relative to dataset/, with its ``split``: :data:`COLUMNS` and the
+                                   statistics of torchcrack.statistics.snapshot
+  stats.json                       normalization statistics per split (torchcrack.datastats)
+  series.parquet                   the time series of every layer, long format (series.csv's columns)
+  overview.png                     the final masks in a grid ordered by the swept parameters
+  config.toml                      the resolved config that regenerates the dataset
+  README.md                        dataset card, with the YAML header the Hub reads (torchcrack.card)
+  .rows/{sample:06d}.json          each row as its snapshot arrives (kept: hidden from loaders)
 
 ``sample = member * S + k`` for the k-th of the S snapshots of a member: a running id that
 does not depend on chunks, workers or order. While the run goes, the rows are in ``.rows``
 and ``manifest.json`` says ``dataset: incomplete``; :func:`finalize` writes the tables, the
-overview and the card, with status ``complete`` only when every layer completed.
+statistics, the overview and the card, with status ``complete`` only when every layer completed.
 """
 from __future__ import annotations
 
@@ -28,7 +37,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from . import atomic, raster, rules, statistics
+from . import atomic, raster, rules, splits as splits_mod, statistics
 from .lattice import Lattice
 
 # field name -> (where it lives, how it is read from a snapshot)
@@ -41,9 +50,11 @@ FIELDS = {
 RULES = (rules.RESOLUTION,
          rules.Rule("fields", lambda v, _: v in FIELDS, f"names from {tuple(FIELDS)}", each=True),
          rules.UNIQUE_FIELDS, rules.MIN_TRIANGLES)
-COLUMNS = ("file_name", "sample", "member", "snapshot", "C", "mu", "tau", "Cs", "seed", "lattice", "n", "L",
-           "jitter", "site_area", "hull_quality", "resolution", "fields", "fields_file", "status",
-           "first_break_C")
+COLUMNS = ("file_name", "cells_file_name", "skeleton_file_name", "split", "sample", "member", "snapshot", "C",
+           "mu", "tau", "Cs", "seed", "lattice", "n", "L", "jitter", "site_area", "hull_quality", "resolution",
+           "fields", "fields_file", "cracked", "status", "first_break_C")
+PATH_COLUMNS = ("file_name", "cells_file_name", "skeleton_file_name", "fields_file")   # relative to the table's folder
+CHANNELS = ("mask",)         # the image channels before the fields (CrackDataset's order)
 
 
 def wanted(cfg) -> bool:
@@ -55,8 +66,34 @@ def sample_id(member: int, k: int, n_snapshots: int) -> int:
     return member * n_snapshots + k
 
 
+def have_skimage() -> bool:
+    try:
+        import skimage.morphology  # noqa: F401
+        return True
+    except ImportError:
+        return False
+
+
+def skeleton(mask: np.ndarray) -> np.ndarray:
+    """(R, R) uint8 one-pixel centre lines (255) of a crack mask (R, R) (nonzero = crack):
+    ``skimage.morphology.skeletonize`` (Zhang's method)."""
+    from skimage.morphology import skeletonize
+    return (skeletonize(np.asarray(mask) > 0) * np.uint8(255)).astype(np.uint8)
+
+
+def cell_labels(pm: raster.PixelMap, labels: np.ndarray) -> np.ndarray:
+    """(R, R) uint16 instance image of :attr:`torchcrack.statistics.CellStats.labels` (M,): cell k
+    (0-based) -> k + 1, crack / fragment triangles (label -1) and outside pixels -> 0."""
+    lab = np.asarray(labels, np.int64)
+    if lab.max(initial=-1) + 1 > np.iinfo(np.uint16).max:
+        raise ValueError(f"{lab.max() + 1} cells do not fit a uint16 label image")
+    lut = np.r_[np.where(lab >= 0, lab + 1, 0), 0]             # index -1 (outside) -> the appended 0
+    return lut[pm.triangle].astype(np.uint16)
+
+
 def field_images(pm: raster.PixelMap, names, data: dict) -> np.ndarray:
-    """(F, R, R) float32 images of the named fields of one snapshot."""
+    """(F, R, R) float32 images of the named fields of one snapshot, 0 on crack pixels (broken
+    triangles) and outside: every pixel finite, e1 in [0, 1/2), slipping in [0, 1], slip >= 0."""
     out = []
     for name in names:
         if name == "e1":
@@ -67,46 +104,76 @@ def field_images(pm: raster.PixelMap, names, data: dict) -> np.ndarray:
             out.append(raster.site_field(pm, np.linalg.norm(np.asarray(data["w"]), axis=-1)))
         else:
             raise ValueError(f"unknown field {name!r}; known: {tuple(FIELDS)}")
-    return np.stack(out).astype(np.float32)
+    img = np.stack(out).astype(np.float32)
+    if len(img):
+        img[:, raster.mask(pm, data["broken"]) > 0] = 0.0
+    return np.nan_to_num(img, nan=0.0, posinf=0.0, neginf=0.0)
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
-    """An (R, R) uint8 image as an 8-bit greyscale PNG, atomically."""
+    """An (R, R) uint8 (8-bit greyscale) or uint16 (16-bit greyscale) image as a PNG, atomically."""
     from PIL import Image
     with atomic.replace(path, "wb") as f:
-        Image.fromarray(image, mode="L").save(f, format="PNG")
+        Image.fromarray(image).save(f, format="PNG")
+
+
+def moments(image: np.ndarray) -> list[float]:
+    """[sum, sum of squares, min, max] of an image (float64 sums): a row's share of stats.json."""
+    x = np.asarray(image, np.float64)
+    return [float(x.sum()), float((x * x).sum()), float(x.min()), float(x.max())]
 
 
 class Writer:
-    """Writes the samples of one lattice group as its snapshots arrive (used by rundir.RunRecorder)."""
+    """Writes the samples of one lattice group as its snapshots arrive (used by runfiles.Snapshots).
+
+    ``split_of(member) -> str``: the member's split (:func:`torchcrack.splits.assign`); None puts
+    every sample in ``train``. ``skeletons``: write the centre-line masks (None: when scikit-image
+    is installed)."""
 
     def __init__(self, root: Path, lattice: Lattice, resolution: int, fields=(), min_triangles: int = 5,
-                 n_snapshots: int = 1):
+                 n_snapshots: int = 1, split_of=None, skeletons: bool | None = None):
         rules.check_all(RULES, SimpleNamespace(resolution=resolution, fields=tuple(fields), min_triangles=min_triangles))
         self.root, self.lattice, self.fields = Path(root), lattice, tuple(fields)
         self.min_triangles, self.n_snapshots = min_triangles, max(1, n_snapshots)
+        self.split_of = split_of or (lambda m: "train")
+        self.skeletons = have_skimage() if skeletons is None else skeletons
         self.pm = raster.lattice_map(lattice, resolution)
-        for d in ("masks", ".rows") + (("fields",) if self.fields else ()):
-            (self.root / d).mkdir(parents=True, exist_ok=True)
+        (self.root / ".rows").mkdir(parents=True, exist_ok=True)
 
     def add(self, member: dict, k: int, data: dict) -> dict:
         """Write sample k of ``member`` (a dict member, mu, tau, Cs, seed) from snapshot ``data``; return its row."""
         sid = sample_id(member["member"], k, self.n_snapshots)
-        name = f"masks/{sid:06d}.png"
-        write_png(self.root / name, raster.mask(self.pm, data["broken"]))
-        ffile = ""
+        split = self.split_of(member)
+        if split not in splits_mod.ALL:
+            raise ValueError(f"split {split!r} of member {member['member']} is not one of {splits_mod.ALL}")
+        broken = np.asarray(data["broken"], bool)
+        names = {d: f"{split}/{d}/{sid:06d}.{'npy' if d == 'fields' else 'png'}"
+                 for d in ("masks", "cells", "skeleton", "fields")}
+        for d in ("masks", "cells") + (("skeleton",) if self.skeletons else ()) + (("fields",) if self.fields else ()):
+            (self.root / split / d).mkdir(parents=True, exist_ok=True)
+        mask = raster.mask(self.pm, broken)
+        write_png(self.root / names["masks"], mask)
+        cs = statistics.cells(self.lattice, broken, self.min_triangles)
+        write_png(self.root / names["cells"], cell_labels(self.pm, cs.labels))
+        if self.skeletons:
+            write_png(self.root / names["skeleton"], skeleton(mask))
+        mom = {"mask": moments(mask > 0)}
         if self.fields:
-            ffile = f"fields/{sid:06d}.npy"
-            with atomic.replace(self.root / ffile, "wb") as f:
-                np.save(f, field_images(self.pm, self.fields, data))
+            img = field_images(self.pm, self.fields, data)
+            with atomic.replace(self.root / names["fields"], "wb") as f:
+                np.save(f, img)
+            mom.update({name: moments(img[i]) for i, name in enumerate(self.fields)})
         p = self.lattice.params
-        row = dict(file_name=name, sample=sid, member=int(member["member"]), snapshot=int(k), C=float(data["C"]),
+        row = dict(file_name=names["masks"], cells_file_name=names["cells"],
+                   skeleton_file_name=names["skeleton"] if self.skeletons else "", split=split,
+                   sample=sid, member=int(member["member"]), snapshot=int(k), C=float(data["C"]),
                    mu=float(member["mu"]), tau=float(member["tau"]), Cs=float(member["Cs"]), seed=int(member["seed"]),
                    lattice=p["kind"], n=int(p["n"]), L=float(p["L"]), jitter=float(p["jitter"]),
                    site_area=p["site_area"], hull_quality=float(p["hull_quality"]), resolution=self.pm.resolution,
-                   fields=",".join(self.fields), fields_file=ffile)
-        row.update(statistics.snapshot(self.lattice, data["broken"], data.get("slipping"),
-                                       min_triangles=self.min_triangles))
+                   fields=",".join(self.fields), fields_file=names["fields"] if self.fields else "",
+                   cracked=bool(broken.any()))
+        row.update(statistics.snapshot(self.lattice, broken, data.get("slipping"), min_triangles=self.min_triangles))
+        row["_moments"] = mom                # stats.json's sums (torchcrack.datastats); not a column
         with atomic.replace(self.root / ".rows" / f"{sid:06d}.json") as f:
             json.dump(row, f, allow_nan=True)
         return row
@@ -125,28 +192,33 @@ def read_rows(root: Path) -> list[dict]:
     rows = []
     for p in sorted((root / ".rows").glob("*.json")):
         r = json.loads(p.read_text())
-        if (root / r["file_name"]).exists() and (not r["fields_file"] or (root / r["fields_file"]).exists()):
+        if all(not r.get(c) or (root / r[c]).exists() for c in PATH_COLUMNS) and "split" in r:
             rows.append(r)
     return sorted(rows, key=lambda r: r["sample"])
 
 
 def finalize(out: Path, cfg, members: list[dict], results: dict, complete: bool, config_text: str = "",
-             command: str = "") -> dict:
-    """Write metadata, series, overview and card of ``out/dataset``; return the manifest entry.
+             provenance: dict | None = None) -> dict:
+    """Write the tables, stats.json, series, overview and card of ``out/dataset``; return the manifest entry.
 
     ``results`` maps member -> dict(status, first_break_C) for the members that ran;
-    ``complete``: every layer completed (the dataset's status is ``complete`` only then).
+    ``complete``: every layer completed (the dataset's status is ``complete`` only then);
+    ``provenance``: the run's manifest (versions, solver, wall_seconds, hardware) for the card.
     """
     import pandas as pd
+    from . import card as card_mod, datastats
     root = Path(out) / "dataset"
     root.mkdir(parents=True, exist_ok=True)
     rows = read_rows(root)
+    moments_ = [r.pop("_moments", {}) for r in rows]
     for r in rows:
         res = results.get(r["member"], {})
         r["status"] = res.get("status", "not finished")
         r["first_break_C"] = float(res.get("first_break_C", math.nan))
     stat_cols = [c for c in rows[0] if c not in COLUMNS] if rows else []
     meta = pd.DataFrame(rows, columns=list(COLUMNS) + stat_cols)
+    if len(meta) == 0 or not meta["skeleton_file_name"].astype(bool).all():
+        meta = meta.drop(columns=["skeleton_file_name"])        # no scikit-image (somewhere): no skeletons
     series = _series(Path(out))
     arrow = have_pyarrow()
     if arrow:
@@ -163,17 +235,57 @@ def finalize(out: Path, cfg, members: list[dict], results: dict, complete: bool,
         from .overview import overview_png
         with atomic.replace(root / "overview.png", "wb") as f:
             overview_png(root, meta, f)
-    with atomic.replace(root / "README.md") as f:
-        f.write(card(root, cfg, meta, status, arrow, command))
-    # the table last: what it lists is on disk
-    if arrow:
-        with atomic.replace(root / "metadata.parquet", "wb") as f:
-            meta.to_parquet(f, index=False)
-    else:
-        with atomic.replace(root / "metadata.jsonl", "w") as f:
-            meta.to_json(f, orient="records", lines=True)
+    # the tables after the files they list: each split's (what `datasets` reads), then the whole
+    write_tables(root, meta, arrow)
+    stats = datastats.compute(meta, moments_, CHANNELS + tuple(cfg.dataset.fields), cfg.dataset.resolution ** 2,
+                              bool(cfg.dataset.holdout))
+    with atomic.replace(root / "stats.json") as f:
+        json.dump(stats, f, indent=1)
+    files = [p for p in root.rglob("*") if p.is_file() and p.name != "README.md" and ".tmp" not in p.name]
+    size = (len(files), sum(p.stat().st_size for p in files))
+    with atomic.replace(root / "README.md") as f:       # last: it measures the others
+        f.write(card_mod.card(root, cfg, meta, stats, status, arrow, provenance, size))
+    last = meta.sort_values("snapshot").groupby("member").tail(1) if len(meta) else meta
+    missing = meta[[c for c in statistics.SCALARS if c in meta]].isna().any(axis=1) if len(meta) else meta
     return dict(status=status, samples=len(meta), path="dataset",
-                metadata="metadata.parquet" if arrow else "metadata.jsonl")
+                metadata="metadata.parquet" if arrow else "metadata.jsonl",
+                splits={s: int((meta["split"] == s).sum()) for s in splits_mod.ALL if (meta["split"] == s).any()},
+                uncracked_layers=int((~last["cracked"].astype(bool)).sum()) if len(meta) else 0,
+                rows_missing_stats=int(missing.sum()) if len(meta) else 0)
+
+
+def write_tables(root: Path, meta, arrow: bool) -> None:
+    """``SPLIT/metadata.parquet`` per split (file names relative to SPLIT/, one schema for all),
+    then ``metadata.parquet`` (file names relative to ``root``); jsonl without pyarrow."""
+    paths = [c for c in PATH_COLUMNS if c in meta]
+    name = "metadata.parquet" if arrow else "metadata.jsonl"
+    schema = None
+    if arrow:
+        import pyarrow as pa
+        schema = pa.Table.from_pandas(meta, preserve_index=False).schema
+    for split in splits_mod.ALL:
+        sub = meta[meta["split"] == split].copy()
+        folder = root / split
+        if not len(sub):
+            for old in ("metadata.parquet", "metadata.jsonl"):
+                (folder / old).unlink(missing_ok=True)
+            continue
+        for c in paths:
+            sub[c] = [v[len(split) + 1:] if v.startswith(split + "/") else v for v in sub[c]]
+        _write_table(folder / name, sub, schema)
+    _write_table(root / name, meta, schema)
+
+
+def _write_table(path: Path, df, schema) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if schema is not None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+        with atomic.replace(path, "wb") as f:
+            pq.write_table(pa.Table.from_pandas(df, schema=schema, preserve_index=False), f)
+    else:
+        with atomic.replace(path, "w") as f:
+            df.to_json(f, orient="records", lines=True)
 
 
 def _series(out: Path):
@@ -189,79 +301,3 @@ def _series(out: Path):
     if not frames:
         return pd.DataFrame({c: pd.Series(dtype="float64") for c in SERIES_COLUMNS})
     return pd.concat(frames, ignore_index=True).sort_values(["member", "step"], kind="stable").reset_index(drop=True)
-
-
-_DTYPE = {"int64": "int64", "float64": "float64", "object": "string", "bool": "bool"}
-
-
-def _features(meta) -> list[dict]:
-    feats = [dict(name="image", dtype="image")]
-    for c in meta.columns:
-        if c == "file_name":
-            continue
-        if c == "cell_areas":
-            feats.append(dict(name=c, sequence="float64"))
-        else:
-            feats.append(dict(name=c, dtype=_DTYPE.get(str(meta[c].dtype), "string")))
-    return feats
-
-
-def _size_category(n: int) -> str:
-    for limit, name in ((1_000, "n<1K"), (10_000, "1K<n<10K"), (100_000, "10K<n<100K")):
-        if n < limit:
-            return name
-    return "100K<n<1M"
-
-
-def card(root: Path, cfg, meta, status: str, arrow: bool, command: str = "") -> str:
-    """The dataset card: YAML header (license, size, features, splits) and a body."""
-    lines = ["---", "license: mit", f"pretty_name: torchcrack {cfg.run.name}",
-             "task_categories:", "- image-segmentation", "tags:", "- physics", "- simulation", "- crack-patterns",
-             "- desiccation", "size_categories:", f"- {_size_category(len(meta))}", "dataset_info:", "  features:"]
-    for f in _features(meta):
-        lines.append(f"  - name: {f['name']}")
-        lines.append(f"    {'sequence' if 'sequence' in f else 'dtype'}: {f.get('sequence', f.get('dtype'))}")
-    nbytes = int(sum((root / f).stat().st_size for f in meta["file_name"])) if len(meta) else 0
-    lines += ["  splits:", "  - name: train", f"    num_bytes: {nbytes}", f"    num_examples: {len(meta)}",
-              f"  download_size: {nbytes}", f"  dataset_size: {nbytes}", "---", ""]
-    swept = ", ".join(k for k in ("mu", "tau", "Cs", "seed") if k in meta and meta[k].nunique() > 1) or "none"
-    R = cfg.dataset.resolution
-    body = f"""# torchcrack {cfg.run.name}: simulated desiccation crack patterns
-
-Status: **{status}** ({len(meta)} samples{'' if status == 'complete' else '; the run did not finish'}).
-
-Each sample is one snapshot of one simulated layer: a {R}x{R} crack mask (`masks/*.png`,
-cracks white on black, pixel centres sampling the broken triangles of the layer's square
-[0, L]^2){', the fields ' + ', '.join(cfg.dataset.fields) + ' as float32 arrays (`fields/*.npy`)' if cfg.dataset.fields else ''},
-and a metadata row (`metadata.{'parquet' if arrow else 'jsonl'}`): the layer's parameters, the snapshot's
-shrinking rate C, the layer's status and first-break C, and the pattern statistics of
-`torchcrack.statistics.snapshot` (cells, areas, crack length, slip, junctions, Domokos n, v).
-`series.{'parquet' if arrow else 'csv'}` holds every layer's time series; `overview.png` the final masks,
-ordered by the swept parameters ({swept}).
-
-## Load
-
-```python
-import datasets, pandas, torch, torchcrack.data
-ds = datasets.load_dataset("imagefolder", data_dir="PATH/dataset")        # image + every metadata column
-df = pandas.read_parquet("PATH/dataset/metadata.parquet")                 # the metadata table
-dl = torch.utils.data.DataLoader(torchcrack.data.CrackDataset("PATH/dataset"), batch_size=8, num_workers=2)
-```
-
-## Model and units
-
-Kitsunezaki's desiccation-crack model (Phys. Rev. E 60, 6449, 1999), simulated by torchcrack:
-an elastic layer on a random triangular lattice of n sites per unit side (spacing L/n), tied to
-the bottom by springs that slip at the friction threshold Cs; the displacement relaxes with the
-Kelvin time tau; mu is the shear / bulk modulus ratio; a triangle whose energy density reaches
-1/2 breaks. Scaled units of the paper: lengths in sqrt(kappa/k2) H, the shrinking rate C equals
-time. Areas and lengths in the metadata are in these units.
-
-## Regenerate
-
-```
-torchcrack run config.toml
-```
-with `config.toml` of this directory (the resolved config of the run{': ' + command if command else ''}).
-"""
-    return "\n".join(lines) + body

@@ -148,6 +148,13 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"run directory {str(out)!r} is an existing file; choose another --out")
     if out.exists() and any(out.iterdir()):
+        try:
+            done = json.loads((out / "manifest.json").read_text()).get("status")
+        except (OSError, ValueError, AttributeError):
+            done = None
+        if done in ("complete", "failed"):       # --resume would refuse it: say what does work
+            raise FileExistsError(f"run directory {str(out)!r} holds a finished run ({done}); a finished run is "
+                                  f"never overwritten: choose a new --out")
         raise FileExistsError(f"run directory {str(out)!r} exists and is not empty; choose another --out "
                               f"(or continue it with --resume)")
     out.mkdir(parents=True, exist_ok=True)
@@ -421,12 +428,12 @@ def _finish(out: Path, cfg: config_mod.Config, members: list[dict], results: dic
     try:
         final = dict(manifest.data, **changes)      # on disk only once the dataset is written too
         faults.point("finishing")
+        wall = round((manifest.data.get("wall_seconds") or 0.0) + time.perf_counter() - t0, 3)
         if dataset.wanted(cfg):
+            final["wall_seconds"] = wall             # the card's time to generate
             _finish_dataset(out, cfg, members, results, final)
         keys = dict.fromkeys((*changes, "status", "error", "dataset"))      # in a fixed order
-        manifest.update(**{k: final[k] for k in keys if k in final},
-                        end=_now(), wall_seconds=round((manifest.data.get("wall_seconds") or 0.0)
-                                                       + time.perf_counter() - t0, 3))
+        manifest.update(**{k: final[k] for k in keys if k in final}, end=_now(), wall_seconds=wall)
     except OSError:
         pass                         # the directory is full: the error says so already
 
@@ -434,12 +441,26 @@ def _finish(out: Path, cfg: config_mod.Config, members: list[dict], results: dic
 def _finish_dataset(out: Path, cfg: config_mod.Config, members: list[dict], results: dict, manifest: dict) -> None:
     """Write the dataset's tables and card; a failure here fails a run that had completed."""
     try:
+        prov = dict(manifest, hardware=_hardware())
         manifest["dataset"] = dataset.finalize(out, cfg, members, results, manifest["status"] == "complete",
-                                               config_mod.to_toml(cfg), manifest["command"])
+                                               config_mod.to_toml(cfg), prov)
     except Exception as e:
         manifest["dataset"] = dict(status="incomplete", path="dataset", error=f"{type(e).__name__}: {e}")
         if manifest["status"] == "complete":
             manifest.update(status="failed", error=f"dataset: {type(e).__name__}: {e}")
+
+
+def _hardware() -> str:
+    """CPU model and cores of this machine, for the dataset card (no path, no host name)."""
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{model}, {os.cpu_count()} cores, {platform.system()} {platform.machine()}"
 
 
 def _record(out: Path, c: Chunk, res: dict, snaps: runfiles.Snapshots, finished: dict | None) -> None:

@@ -65,8 +65,12 @@ class Snapshots:
         lat = self.lattice(seed)
         if seed not in self.writers:
             ds = self.cfg.dataset
+            if not hasattr(self, "splits"):
+                from .splits import of_config
+                self.splits = of_config(self.cfg)       # member -> split, from root_seed and index alone
             self.writers[seed] = dataset.Writer(self.out / "dataset", lat, ds.resolution, ds.fields,
-                                                ds.min_triangles, len(self.cfg.run.snapshots))
+                                                ds.min_triangles, len(self.cfg.run.snapshots),
+                                                split_of=lambda m: self.splits[m["member"]])
         return self.writers[seed]
 
     def write(self, m: dict, data: dict) -> None:

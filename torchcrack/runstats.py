@@ -5,7 +5,10 @@ Every snapshot of every member (``snapshots/m*.npz``) gets the statistics of
 bit for bit the run's). Written into the run directory:
   stats.csv   member, snapshot, C, mu, tau, Cs, seed and every scalar statistic, one row per snapshot
   stats.png   each statistic of the last snapshot against the first swept parameter (Cs when
-              swept), one line per combination of the other swept parameters
+              swept; cell areas on a log axis): a cartesian design one line per combination of the
+              other swept parameters (legend beside the panels), a random design points coloured by
+              the second swept parameter (colour bar)
+``run_dir`` may be the run directory or its ``dataset/``.
 """
 from __future__ import annotations
 
@@ -20,15 +23,23 @@ PLOTTED = ("n_cells", "area_mean", "area_cv", "crack_length", "crack_area_fracti
            "sticky_area", "n_junctions", "T_fraction", "junction_degree", "domokos_n", "domokos_v")
 
 
+def run_dir_of(path: str | Path) -> Path:
+    """The run directory of ``path`` (itself, or the parent of its ``dataset/``); FileNotFoundError
+    in one line when it is neither."""
+    p = Path(path)
+    for run in (p, p.parent):
+        if (run / "config.toml").is_file() and (run / "manifest.json").is_file():
+            return run
+    raise FileNotFoundError(f"{str(p)!r} is not a run directory (config.toml and manifest.json) nor its dataset/")
+
+
 def compute(run_dir: str | Path):
     """Statistics of every snapshot of the run at ``run_dir`` as a pandas DataFrame (stats.csv's rows)."""
     import csv
 
     import pandas as pd
     from .chunk import lattice_of
-    run = Path(run_dir)
-    if not (run / "config.toml").exists():
-        raise FileNotFoundError(f"{str(run)!r} is not a run directory (no config.toml)")
+    run = run_dir_of(run_dir)
     cfg = config_mod.load(run / "config.toml")
     members = cfg.members()
     status = {}
@@ -54,20 +65,26 @@ def compute(run_dir: str | Path):
 
 
 def write(run_dir: str | Path):
-    """Compute the statistics, write stats.csv and stats.png into ``run_dir``; return the DataFrame."""
-    run = Path(run_dir)
+    """Compute the statistics, write stats.csv and stats.png into the run directory; return the
+    DataFrame. FileNotFoundError (one line) when the run has no snapshot yet: nothing is written."""
+    run = run_dir_of(run_dir)
     df = compute(run)
+    if not len(df):
+        raise FileNotFoundError(f"{str(run)!r} has no snapshots yet (none reached, or [run] snapshots is "
+                                f"empty): no stats.csv written")
     with atomic.replace(run / "stats.csv", "w") as f:
         df.to_csv(f, index=False)
-    if len(df):
-        with atomic.replace(run / "stats.png", "wb") as f:
-            plot(df).savefig(f, format="png")
+    with atomic.replace(run / "stats.png", "wb") as f:
+        plot(df).savefig(f, format="png")
     return df
 
 
 def final(df):
     """The last snapshot of each member."""
     return df.sort_values("snapshot").groupby("member").tail(1).sort_values("member")
+
+
+LOG_AXIS = ("area_mean",)        # cell areas span decades between few and many cells
 
 
 def plot(df):
@@ -77,23 +94,38 @@ def plot(df):
     last = final(df)
     swept = design.swept(last.to_dict("records")) or ["Cs"]
     x, groups = swept[0], swept[1:]
-    fig = Figure(figsize=(13, 8.5), dpi=90)
+    grouped = list(last.groupby(groups)) if groups else [((), last)]
+    random = bool(groups) and len(grouped) > 8          # a random design: every layer its own group
+    fig = Figure(figsize=(14.5 if groups else 13, 8.5), dpi=90)
     FigureCanvasAgg(fig)
+    handles = []
     for i, name in enumerate(PLOTTED):
         ax = fig.add_subplot(3, 4, i + 1)
-        for key, g in (last.groupby(groups) if groups else [((), last)]):
-            key = key if isinstance(key, tuple) else (key,)
-            g = g.sort_values(x)
-            label = ", ".join(f"{k} = {v:.3g}" for k, v in zip(groups, key)) or None
-            ax.plot(g[x], g[name], "o-", ms=3, lw=1, label=label)
+        if random:
+            c = last[groups[0]]
+            sc = ax.scatter(last[x], last[name], c=c, s=10, cmap="viridis",
+                            norm="log" if groups[0] == "tau" and (c > 0).all() else None)
+            handles = [sc]
+        else:
+            for key, g in grouped:
+                key = key if isinstance(key, tuple) else (key,)
+                g = g.sort_values(x)
+                label = ", ".join(f"{k} = {v:.3g}" for k, v in zip(groups, key)) or None
+                line, = ax.plot(g[x], g[name], "o-", ms=3, lw=1, label=label)
+                if i == 0:
+                    handles.append(line)
         ax.set_xlabel(x)
         ax.set_title(name, fontsize=9)
         if x in ("tau",):
             ax.set_xscale("log")
-        if i == 0 and groups:
-            ax.legend(fontsize=6)
+        if name in LOG_AXIS and (last[name] > 0).any():
+            ax.set_yscale("log")
     fig.suptitle(f"statistics at C = {last['C'].max():.3g} against {x}", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 0.88 if groups else 1, 1))
+    if random:
+        fig.colorbar(handles[0], ax=fig.axes, fraction=0.03, pad=0.02, label=groups[0])
+    elif groups:                                 # beside the panels: it hides none
+        fig.legend(handles=handles, loc="center right", fontsize=6, title=", ".join(groups), title_fontsize=7)
     return fig
 
 
