@@ -56,7 +56,8 @@ def test_rows_point_at_files_and_status_is_complete(run_dir):
     import yaml
     head = yaml.safe_load(card.split("---")[1])
     assert head["dataset_info"]["splits"][0]["num_examples"] == 4 and head["license"]
-    assert {f["name"] for f in head["dataset_info"]["features"]} == (set(df.columns) - {"file_name"}) | {"image"}
+    from torchcrack.card import IMAGE_COLUMNS          # *file_name columns load as images
+    assert {f["name"] for f in head["dataset_info"]["features"]} == {IMAGE_COLUMNS.get(c, c) for c in df.columns}
     assert "Status: **complete**" in card
     members = {int(m["member"]): m for m in __import__("csv").DictReader(open(run_dir / "members.csv"))}
     for _, r in df.iterrows():
@@ -83,8 +84,10 @@ def test_masks_and_fields_agree_with_the_triangles(run_dir):
         assert (img == 255).sum() * h2 == pytest.approx(lat.tri_area[snap["broken"][k]].sum(), rel=0.15, abs=4 * h2)
         f = np.load(run_dir / "dataset" / r["fields_file"])
         assert f.shape == (2, 48, 48) and r["fields"] == "e1,slip"
-        assert np.array_equal(f[0], raster.triangle_field(pm, snap["e1"][k]))
-        assert np.allclose(f[1], raster.site_field(pm, np.linalg.norm(snap["w"][k], axis=-1)))
+        # fields are 0 on crack pixels (issue 24: the mask is their validity channel)
+        crack = img > 0
+        assert np.array_equal(f[0], np.where(crack, 0, raster.triangle_field(pm, snap["e1"][k])))
+        assert np.allclose(f[1], np.where(crack, 0, raster.site_field(pm, np.linalg.norm(snap["w"][k], axis=-1))))
         st = dataset.statistics.snapshot(lat, snap["broken"][k], snap["slipping"][k])
         assert r["n_cells"] == st["n_cells"] and r["crack_length"] == pytest.approx(st["crack_length"])
     assert df.groupby("member")["n_cells"].max().max() >= 2            # it cracked
@@ -95,14 +98,17 @@ def test_huggingface_datasets_loads_every_column(run_dir, tmp_path, monkeypatch)
     monkeypatch.setenv("HF_DATASETS_OFFLINE", "1")
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     ds = datasets.load_dataset("imagefolder", data_dir=str(run_dir / "dataset"), cache_dir=str(tmp_path / "hf"))
-    train = ds["train"]
     df = data.load(run_dir / "dataset")
-    assert set(train.column_names) == (set(df.columns) - {"file_name"}) | {"image"}
-    assert len(train) == len(df)
-    row = train[2]
-    assert row["C"] == df["C"][2] and row["cell_areas"] == pytest.approx(df["cell_areas"][2].tolist())
+    from torchcrack.card import IMAGE_COLUMNS
+    assert sorted(ds) == sorted(set(df["split"]))                 # one split per folder (issue 24)
+    train = ds["train"]
+    assert set(train.column_names) == {IMAGE_COLUMNS.get(c, c) for c in df.columns}
+    assert len(train) == (df["split"] == "train").sum()
+    row = train[1]
+    r = df[df["sample"] == row["sample"]].iloc[0]
+    assert row["C"] == r["C"] and row["cell_areas"] == pytest.approx(r["cell_areas"].tolist())
     from PIL import Image
-    assert np.array_equal(np.asarray(row["image"]), np.asarray(Image.open(run_dir / "dataset" / df["file_name"][2])))
+    assert np.array_equal(np.asarray(row["image"]), np.asarray(Image.open(run_dir / "dataset" / r["file_name"])))
 
 
 def test_crack_dataset_through_a_dataloader_with_two_workers(run_dir):

@@ -27,7 +27,7 @@ def run_dir_of(path: str | Path) -> Path:
     """The run directory of ``path`` (itself, or the parent of its ``dataset/``); FileNotFoundError
     in one line when it is neither."""
     p = Path(path)
-    for run in (p, p.parent):
+    for run in (p,) + ((p.parent,) if p.name == "dataset" and p.is_dir() else ()):
         if (run / "config.toml").is_file() and (run / "manifest.json").is_file():
             return run
     raise FileNotFoundError(f"{str(p)!r} is not a run directory (config.toml and manifest.json) nor its dataset/")

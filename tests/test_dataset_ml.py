@@ -1,0 +1,231 @@
+"""Issue 24: a dataset ML users can adopt. Splits by layer without leakage, stats.json with its
+schema, finite bounded channels, instance labels that match the statistics, a card that
+describes every column and remakes the same card, forgiving readers, paths kept inside."""
+import json
+import re
+import shutil
+import tomllib
+
+import numpy as np
+import pytest
+import torch
+
+from torchcrack import card, config, data, datastats, raster, rundir, splits, statistics
+from torchcrack.chunk import lattice_of
+
+# a random design over Cs, tau and mu; root_seed 7 puts its 8 layers in all four splits
+RANDOM = """
+[lattice]
+n = 12
+L = 6.0
+[run]
+name = "ml"
+C_end = 1.8
+snapshots = [1.2, 1.8]
+images = false
+[sweep]
+samples = 8
+root_seed = 7
+Cs = {min = 0.3, max = 1.0}
+tau = {min = 0.003, max = 0.1, log = true}
+mu = {min = 0.5, max = 2.0}
+[dataset]
+resolution = 48
+fields = ["e1", "slip"]
+holdout = {Cs = {min = 0.85}}
+"""
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    from torchcrack.cli import main
+    tmp = tmp_path_factory.mktemp("ml")
+    (tmp / "c.toml").write_text(RANDOM)
+    assert main(["run", str(tmp / "c.toml"), "--out", str(tmp / "run"), "--quiet"]) == 0
+    return tmp / "run"
+
+
+def test_layers_never_span_two_splits_and_keep_theirs_when_the_design_grows(run):
+    meta = data.load(run)
+    cfg = config.load(run / "config.toml")
+    assert set(meta["split"]) == set(splits.ALL)                 # all four present in this design
+    per_layer = meta.groupby("member")["split"].nunique()
+    assert (per_layer == 1).all()                                 # a layer never spans two splits
+    want = splits.of_config(cfg)
+    for _, r in meta.iterrows():
+        assert r["split"] == want[r["member"]]
+        assert r["file_name"].startswith(r["split"] + "/masks/") and (run / "dataset" / r["file_name"]).is_file()
+        assert (r["split"] == "holdout") == (r["Cs"] >= 0.85)
+    # growing the design (samples 8 -> 40) moves no layer; the new ones are spread over the splits
+    grown = config.from_dict(tomllib.loads(RANDOM.replace("samples = 8", "samples = 40")))
+    big = splits.of_config(grown)
+    assert all(big[m] == s for m, s in want.items())
+    # the fractions hold over many layers (binomial)
+    many = [splits.assign(dict(member=i, mu=1, tau=1, Cs=0.5), 3) for i in range(4000)]
+    assert abs(many.count("train") / 4000 - 0.8) < 0.03 and abs(many.count("test") / 4000 - 0.1) < 0.02
+
+
+def test_load_dataset_gives_a_dataset_dict_of_the_splits(run, tmp_path, monkeypatch):
+    datasets = pytest.importorskip("datasets")
+    monkeypatch.setenv("HF_DATASETS_OFFLINE", "1")
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    root = run / "dataset"
+    meta = data.load(root)
+    ds = datasets.load_dataset("imagefolder", data_dir=str(root), cache_dir=str(tmp_path / "a"))
+    assert sorted(ds) == ["test", "train", "validation"]           # the one-liner: the three folders
+    for s in ds:
+        assert sorted(ds[s]["sample"]) == sorted(meta.loc[meta["split"] == s, "sample"])
+    row = ds["train"][0]
+    r = meta[meta["sample"] == row["sample"]].iloc[0]
+    from PIL import Image
+    cells = np.asarray(row["cells"])
+    assert cells.dtype == np.uint16 and np.array_equal(cells, np.asarray(Image.open(root / r["cells_file_name"])))
+    assert np.array_equal(np.asarray(row["skeleton"]), np.asarray(Image.open(root / r["skeleton_file_name"])))
+    # the card's configs add the held-out split (load_dataset of the folder itself)
+    full = datasets.load_dataset(str(root), cache_dir=str(tmp_path / "b"))
+    assert sorted(full) == sorted(splits.ALL) and len(full["holdout"]) == (meta["split"] == "holdout").sum()
+
+
+def test_stats_json_has_its_schema_and_the_train_moments(run):
+    st = data.stats(run)                                          # schema-checked
+    root = run / "dataset"
+    meta = data.load(root, split="train")
+    masks = np.stack([np.asarray(__import__("PIL.Image").Image.open(root / f)) > 0 for f in meta["file_name"]])
+    fields = np.stack([np.load(root / f) for f in meta["fields_file"]])
+    tr = st["splits"]["train"]
+    assert st["channels"] == ["mask", "e1", "slip"] and tr["samples"] == len(meta)
+    assert tr["crack_pixel_fraction"] == pytest.approx(masks.mean())
+    for i, c in enumerate(("e1", "slip")):
+        x = fields[:, i].astype(np.float64)
+        assert tr["channels"][c]["mean"] == pytest.approx(x.mean())
+        assert tr["channels"][c]["std"] == pytest.approx(x.std(), rel=1e-6)
+        assert tr["channels"][c]["max"] == pytest.approx(x.max())
+    assert tr["layers"] == meta["member"].nunique()
+    assert tr["parameters"]["Cs"]["max"] == pytest.approx(meta["Cs"].max())
+    assert st["parameters"]["Cs"]["swept"] and st["parameters"]["mu"]["swept"]
+    bad = json.loads(json.dumps(st))
+    del bad["splits"]["test"]["channels"]["e1"]["std"]
+    with pytest.raises(ValueError, match="splits.test.channels.e1"):
+        datastats.check(bad)
+
+
+def test_field_channels_are_finite_and_bounded_with_zero_on_cracks(run):
+    root = run / "dataset"
+    from PIL import Image
+    for _, r in data.load(root).iterrows():
+        f = np.load(root / r["fields_file"])
+        crack = np.asarray(Image.open(root / r["file_name"])) > 0
+        assert np.isfinite(f).all()
+        assert (f[:, crack] == 0).all()
+        assert 0 <= f[0].min() and f[0].max() < 0.5                # e1 of unbroken triangles: below breaking
+        assert f[1].min() >= 0
+        assert r["cracked"] == crack.any()
+
+
+def test_cell_labels_match_the_statistics_for_every_snapshot(run):
+    from PIL import Image
+    root = run / "dataset"
+    cfg = config.load(run / "config.toml")
+    lat = lattice_of(cfg.lattice, 0)
+    pm = raster.lattice_map(lat, cfg.dataset.resolution)
+    for _, r in data.load(root).iterrows():
+        snap = np.load(run / "snapshots" / f"m{r['member']:03d}.npz")
+        broken = snap["broken"][r["snapshot"]]
+        cs = statistics.cells(lat, broken, cfg.dataset.min_triangles)
+        lab = np.asarray(Image.open(root / r["cells_file_name"]))
+        assert lab.dtype == np.uint16
+        assert set(np.unique(lab).tolist()) - {0} == set(range(1, r["n_cells"] + 1)) and r["n_cells"] == cs.n_cells
+        inside = pm.triangle >= 0
+        assert np.array_equal(lab[inside], np.where(cs.labels >= 0, cs.labels + 1, 0)[pm.triangle[inside]])
+        mask = np.asarray(Image.open(root / r["file_name"])) > 0
+        assert not (lab[mask] > 0).any()
+        sk = np.asarray(Image.open(root / r["skeleton_file_name"])) > 0
+        assert not (sk & ~mask).any() and sk.any() == mask.any()   # centre lines lie on the cracks
+
+
+def _body(text):
+    return re.sub(r"<!-- provenance -->.*<!-- /provenance -->", "", text, flags=re.S)
+
+
+def test_card_describes_every_column_and_remakes_itself(run, tmp_path):
+    import yaml
+    root = run / "dataset"
+    text = (root / "README.md").read_text()
+    meta = data.load(root)
+    for c in meta.columns:
+        assert c in card.COLUMN_DOCS and f"| `{c}` |" in text, c
+    head = yaml.safe_load(text.split("---")[1])
+    assert head["license"] and head["task_categories"] and head["size_categories"]
+    assert {d["split"] for d in head["configs"][0]["data_files"]} == set(splits.ALL)
+    assert str(run.parent) not in text and "/tmp" not in text      # no path of this machine
+    for word in ("Kitsunezaki", "Phys. Rev. E 60, 6449", "torchcrack run config.toml", "## Splits",
+                 "## How to evaluate", "## License", "## Citation", "bytes in", "Generated in"):
+        assert word in text
+    # the command of the card remakes the dataset from its own config.toml: the same card, the same files
+    from torchcrack.cli import main
+    assert main(["run", str(root / "config.toml"), "--out", str(tmp_path / "again"), "--quiet"]) == 0
+    again = tmp_path / "again" / "dataset"
+    assert _body((again / "README.md").read_text()) == _body(text)
+    for f in meta["file_name"].tolist() + meta["cells_file_name"].tolist():
+        assert (again / f).read_bytes() == (root / f).read_bytes()
+    assert (tmp_path / "again" / "dataset" / "stats.json").read_text() == (root / "stats.json").read_text()
+
+
+def test_summary_counts_uncracked_layers_and_missing_statistics(run):
+    man = json.loads((run / "manifest.json").read_text())["dataset"]
+    meta = data.load(run)
+    last = meta.sort_values("snapshot").groupby("member").tail(1)
+    assert man["uncracked_layers"] == (~last["cracked"]).sum()
+    assert man["rows_missing_stats"] == meta[list(statistics.SCALARS)].isna().any(axis=1).sum()
+    assert man["splits"] == {s: int((meta["split"] == s).sum()) for s in splits.ALL}
+    text = (run / "dataset" / "README.md").read_text()
+    assert f"{man['uncracked_layers']} of 8 layers are uncracked" in text
+
+
+def test_crack_dataset_serves_a_split_from_a_run_directory(run, tmp_path):
+    train = data.CrackDataset(run, split="train", fields=("e1", "slip"), targets=("cells", "skeleton"))
+    meta = data.load(run)
+    assert len(train) == (meta["split"] == "train").sum() and set(train.meta["split"]) == {"train"}
+    it = train[0]
+    assert it["image"].shape == (3, 48, 48) and it["cells"].dtype == torch.int64 and it["skeleton"].shape == (48, 48)
+    assert it["cells"].max() == it["stats"]["n_cells"] and it["split"] == "train"
+    norm = data.CrackDataset(run / "dataset", split="train", fields=("e1",), normalize=True)
+    st = data.stats(run)["splits"]["train"]["channels"]["e1"]
+    crack = it["image"][0] > 0
+    want = torch.where(crack, 0.0, (it["image"][1] - st["mean"]) / st["std"])
+    assert torch.allclose(norm[0]["image"][1], want)
+    with pytest.raises(ValueError, match="split 'nope'"):
+        data.CrackDataset(run, split="nope")
+    with pytest.raises(FileNotFoundError, match="neither a dataset folder"):
+        data.load(tmp_path)
+    # paths in the table stay inside the dataset folder (issue 23, item 8)
+    for bad in ("../../etc/passwd", "/etc/passwd", "train/../../x.png"):
+        copy = tmp_path / bad.replace("/", "_")
+        shutil.copytree(run / "dataset", copy)
+        m = data.load(copy)
+        m.loc[0, "file_name"] = bad
+        m.to_parquet(copy / "metadata.parquet", index=False)
+        with pytest.raises(ValueError, match="file_name"):
+            data.CrackDataset(copy)
+
+
+@pytest.mark.parametrize("text,key", [
+    ("[dataset]\nsplits = {train = 0.5, validation = 0.1, test = 0.1}\n", "[dataset] splits"),
+    ("[dataset]\nsplits = {train = 0.8, dev = 0.2}\n", "[dataset] splits.dev"),
+    ("[dataset]\nholdout = {Cx = {min = 0.8}}\n", "[dataset] holdout.Cx"),
+    ("[dataset]\nholdout = {Cs = {min = 0.8, max = 0.5}}\n", "[dataset] holdout.Cs.min"),
+    ("[dataset]\nholdout = {Cs = 0.8}\n", "[dataset] holdout.Cs"),
+    ("[sweep]\nsamples = 4\nCs = {min = -1.0, max = 0.5}\n", "must be finite and > 0"),
+])
+def test_bad_splits_exit_2_naming_the_key(rejects, text, key):
+    rejects(text, key)
+
+
+def test_stats_cli_takes_the_dataset_folder_and_never_writes_an_empty_table(run, tmp_path, capsys):
+    from torchcrack.cli import main
+    assert main(["stats", str(run / "dataset")]) == 0
+    assert f"{run}: stats.csv (16 snapshots), stats.png" in capsys.readouterr().out
+    (tmp_path / "c.toml").write_text(RANDOM.replace("snapshots = [1.2, 1.8]", "snapshots = []"))
+    bare = rundir.run(config.load(tmp_path / "c.toml", ["sweep.samples=1", "run.C_end=0.2"]), tmp_path / "bare")
+    assert main(["stats", str(bare)]) == 2
+    assert "no snapshots" in capsys.readouterr().err and not (bare / "stats.csv").exists()
