@@ -57,7 +57,26 @@ def test_random_members_cover_their_ranges():
     assert tau.min() >= 1e-3 and tau.max() <= 0.2
     assert abs(np.median(np.log(tau)) - 0.5 * (math.log(1e-3) + math.log(0.2))) < 0.35
     assert all(m["mu"] == 1.0 for m in ms)                  # no range: the [model] value
-    assert len({m["seed"] for m in ms}) == 400              # each member its own lattice
+    assert {m["seed"] for m in ms} == {0}                   # one lattice, the [lattice] seed's (issue 24)
+
+
+def test_random_members_share_a_lattice_and_batch_unless_seeds_are_listed():
+    """Issue 24, item 6: a random design runs in batches; ``[sweep] seed = [...]`` deals lattice
+    seeds round robin (member i: seed[i % k]), independent of N, each seed's members batched."""
+    from torchcrack import chunk
+    shared = cfg_of(RANDOM.format(N=40)).members()
+    assert len(chunk.plan(shared, 16, 1)) == 3                      # 40 layers in batches of 16, 16, 8
+    text = RANDOM.format(N=40).replace("root_seed = 7", "root_seed = 7\nseed = [5, 6, 9]")
+    seeded = cfg_of(text).members()
+    assert [m["seed"] for m in seeded[:6]] == [5, 6, 9, 5, 6, 9]
+    assert [{k: m[k] for k in ("mu", "tau", "Cs")} for m in seeded] == \
+        [{k: m[k] for k in ("mu", "tau", "Cs")} for m in shared]        # the seeds leave the draws alone
+    assert cfg_of(text.replace("samples = 40", "samples = 7")).members() == seeded[:7]
+    plan = chunk.plan(seeded, 16, 1)
+    assert sorted(len(c.members) for c in plan) == [13, 13, 14] and all(
+        len({m["seed"] for m in c.members}) == 1 for c in plan)
+    one_each = cfg_of(RANDOM.format(N=5).replace("root_seed = 7", "root_seed = 7\nseed = [0, 1, 2, 3, 4]")).members()
+    assert len(chunk.plan(one_each, 16, 1)) == 5                     # one lattice per member: no batch
 
 
 def test_random_design_round_trips_through_toml():
@@ -75,7 +94,7 @@ BAD = [
     ("[sweep]\nsamples = 0\nCs = {min = 0.1, max = 0.5}\n", "[sweep] samples"),
     ("[sweep]\nCs = {min = 0.1, max = 0.5}\n", "[sweep] Cs"),
     ("[sweep]\nsamples = 4\nCs = [0.1, 0.5]\n", "[sweep] Cs"),
-    ("[sweep]\nsamples = 4\nseed = [1, 2]\n", "[sweep] seed"),
+    ("[sweep]\nsamples = 4\nseed = [1, -2]\n", "[sweep] seed"),
     ("[sweep]\nsamples = 4\nmu = {min = 0.0, max = 1.0}\n", "[sweep] mu.min"),
     ("[sweep]\nsamples = 4\nCs = {min = 0.1}\n", "[sweep] Cs"),
     ("[sweep]\nsamples = 4\nroot_seed = -1\n", "[sweep] root_seed"),
