@@ -142,10 +142,11 @@ def _design_rows(cfg) -> list[str]:
 
 
 def card(root: Path, cfg, meta, stats: dict, status: str, arrow: bool, provenance: dict | None = None,
-         size: tuple[int, int] = (0, 0)) -> str:
+         size: tuple[int, int, int] = (0, 0, 0)) -> str:
     """The card's text. ``meta``: the full metadata DataFrame (file names relative to dataset/);
     ``stats``: stats.json's content; ``provenance``: the run's manifest (torchcrack version,
-    solver, wall_seconds, hardware notes) or None; ``size``: (files, bytes) of the dataset without the card."""
+    solver, wall_seconds, hardware notes) or None; ``size``: (files, bytes, bytes allocated on the file
+    system) of the dataset without the card."""
     prov = provenance or {}
     sp = stats["splits"]
     present = [s for s in splits_mod.ALL if s in sp and sp[s]["samples"]]
@@ -272,7 +273,8 @@ def card(root: Path, cfg, meta, stats: dict, status: str, arrow: bool, provenanc
           f"`{prov.get('solver', cfg.run.solver)}`; {cfg.run.workers} worker process(es), batch size "
           f"{cfg.run.batch_size}.", "",
           "<!-- provenance -->",
-          f"Generated in {_g(prov.get('wall_seconds'))} s wall time on {prov.get('hardware', '?')}.",
+          f"Generated in {_g(prov.get('wall_seconds'))} s wall time on {prov.get('hardware', '?')}; "
+          f"{size[2]:,} bytes allocated on its file system.",
           "<!-- /provenance -->", "",
           "## Size", "",
           f"{size[1]:,} bytes in {size[0]:,} files on disk (measured: every file of this folder but this card).", "",

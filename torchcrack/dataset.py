@@ -242,7 +242,8 @@ def finalize(out: Path, cfg, members: list[dict], results: dict, complete: bool,
     with atomic.replace(root / "stats.json") as f:
         json.dump(stats, f, indent=1)
     files = [p for p in root.rglob("*") if p.is_file() and p.name != "README.md" and ".tmp" not in p.name]
-    size = (len(files), sum(p.stat().st_size for p in files))
+    stat = [p.stat() for p in files]
+    size = (len(files), sum(st.st_size for st in stat), sum(getattr(st, "st_blocks", 0) * 512 for st in stat))
     with atomic.replace(root / "README.md") as f:       # last: it measures the others
         f.write(card_mod.card(root, cfg, meta, stats, status, arrow, provenance, size))
     last = meta.sort_values("snapshot").groupby("member").tail(1) if len(meta) else meta

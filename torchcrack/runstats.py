@@ -95,7 +95,7 @@ def plot(df):
     swept = design.swept(last.to_dict("records")) or ["Cs"]
     x, groups = swept[0], swept[1:]
     grouped = list(last.groupby(groups)) if groups else [((), last)]
-    random = bool(groups) and len(grouped) > 8          # a random design: every layer its own group
+    random = bool(groups) and len(grouped) == len(last) > 1     # a random design: every layer its own group
     fig = Figure(figsize=(14.5 if groups else 13, 8.5), dpi=90)
     FigureCanvasAgg(fig)
     handles = []
@@ -103,9 +103,9 @@ def plot(df):
         ax = fig.add_subplot(3, 4, i + 1)
         if random:
             c = last[groups[0]]
-            sc = ax.scatter(last[x], last[name], c=c, s=10, cmap="viridis",
-                            norm="log" if groups[0] == "tau" and (c > 0).all() else None)
-            handles = [sc]
+            from matplotlib.colors import LogNorm, Normalize      # one scale for every panel
+            norm = (LogNorm if groups[0] == "tau" and (c > 0).all() else Normalize)(c.min(), c.max())
+            handles = [ax.scatter(last[x], last[name], c=c, s=10, cmap="viridis", norm=norm)]
         else:
             for key, g in grouped:
                 key = key if isinstance(key, tuple) else (key,)
@@ -114,6 +114,9 @@ def plot(df):
                 line, = ax.plot(g[x], g[name], "o-", ms=3, lw=1, label=label)
                 if i == 0:
                     handles.append(line)
+        if last[name].isna().all():
+            ax.text(0.5, 0.5, "NaN in every layer\n(see the dataset card)", ha="center", va="center",
+                    fontsize=7, transform=ax.transAxes)
         ax.set_xlabel(x)
         ax.set_title(name, fontsize=9)
         if x in ("tau",):
