@@ -229,3 +229,33 @@ def test_stats_cli_takes_the_dataset_folder_and_never_writes_an_empty_table(run,
     bare = rundir.run(config.load(tmp_path / "c.toml", ["sweep.samples=1", "run.C_end=0.2"]), tmp_path / "bare")
     assert main(["stats", str(bare)]) == 2
     assert "no snapshots" in capsys.readouterr().err and not (bare / "stats.csv").exists()
+
+
+def test_citation_file_names_this_version():
+    import yaml
+    from pathlib import Path
+    import torchcrack
+    cff = yaml.safe_load((Path(__file__).parent.parent / "CITATION.cff").read_text())
+    assert cff["version"] == torchcrack.__version__ and cff["preferred-citation"]["doi"] == "10.1103/PhysRevE.60.6449"
+
+
+@pytest.mark.slow      # trains a CNN for a few epochs
+def test_baseline_scores_every_split(run, tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+    from torchcrack import baseline
+    res = baseline.run(run, epochs=3, size=32)
+    assert res["targets"] == ["Cs", "log_tau"]
+    assert set(res["cnn"]) == set(res["linear"]) == set(splits.ALL)
+    for model in ("cnn", "linear"):
+        for s, sc in res[model].items():
+            assert all(np.isfinite(sc[t]["mae"]) and sc[t]["mae"] >= 0 for t in res["targets"]), (model, s)
+    # least squares with an intercept: on its own train split R^2 is in [0, 1]
+    assert all(0 <= res["linear"]["train"][t]["r2"] <= 1 for t in res["targets"])
+    assert baseline.run(run, epochs=3, size=32) == res                   # seeded: the same scores
+    script = Path(__file__).parent.parent / "examples" / "baseline.py"
+    p = subprocess.run([sys.executable, str(script), str(run / "dataset"), "--epochs", "1", "--size", "32", "--quiet"],
+                       capture_output=True, text=True, env=dict(__import__("os").environ,
+                                                                PYTHONPATH=str(script.parent.parent)))
+    assert p.returncode == 0 and "| cnn | test |" in p.stdout, p.stderr
