@@ -22,11 +22,12 @@ Cs = [0.5, 0.3]
 
 
 def _files(out: Path) -> dict[str, bytes]:
-    """Every output file but the manifest (times, pids, resumes); the dataset card less the
-    line quoting the command that made the run (provenance, like the manifest)."""
+    """Every output file but the manifest (times, pids, resumes); the dataset card less its
+    provenance lines (time to generate, hardware: like the manifest)."""
+    import re
     files = {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*"))
              if p.is_file() and p.name != "manifest.json"}
     if "dataset/README.md" in files:
-        files["dataset/README.md"] = b"\n".join(l for l in files["dataset/README.md"].split(b"\n")
-                                                if b"the resolved config of the run" not in l)
+        files["dataset/README.md"] = re.sub(rb"<!-- provenance -->.*<!-- /provenance -->", b"",
+                                            files["dataset/README.md"], flags=re.S)
     return files
