@@ -270,14 +270,14 @@ def card(root: Path, cfg, meta, stats: dict, status: str, arrow: bool, provenanc
           "run's `dataset/` holds the same files. "
           f"torchcrack {prov.get('torchcrack', __version__)}, torch {prov.get('torch', '?')}, solve "
           f"`{prov.get('solve', cfg.run.solve)}`, preconditioner `{cfg.run.preconditioner}`, solver backend "
-          f"`{prov.get('solver', cfg.run.solver)}`; {cfg.run.workers} worker process(es), batch size "
-          f"{cfg.run.batch_size}.", "",
+          f"`{prov.get('solver', cfg.run.solver)}`.", "",
           "<!-- provenance -->",
-          f"Generated in {_g(prov.get('wall_seconds'))} s wall time on {prov.get('hardware', '?')}; "
-          f"{size[2]:,} bytes allocated on its file system.",
+          f"Generated in {_g(prov.get('wall_seconds'))} s wall time on {prov.get('hardware', '?')} "
+          f"({cfg.run.workers} worker process(es), batch size {cfg.run.batch_size}, {cfg.run.threads} torch "
+          f"thread(s) each; none of them changes a sample); {size[2]:,} bytes allocated on its file system.",
           "<!-- /provenance -->", "",
           "## Size", "",
-          f"{size[1]:,} bytes in {size[0]:,} files on disk (measured: every file of this folder but this card).", "",
+          f"{size[1]:,} bytes in {size[0]:,} files on disk (measured: every file of this folder but this card and config.toml).", "",
           "## License", "",
           "MIT, as the software that made it (change the header's `license` if you publish under other terms).", "",
           "## Citation", "",

@@ -12,11 +12,9 @@ to the dataset folder and stay inside it: a table naming an absolute path or one
 """
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Callable
-
 import json
-from pathlib import PurePosixPath
+from pathlib import Path, PurePosixPath
+from typing import Callable
 
 import numpy as np
 import torch

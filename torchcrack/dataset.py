@@ -93,7 +93,8 @@ def cell_labels(pm: raster.PixelMap, labels: np.ndarray) -> np.ndarray:
 
 def field_images(pm: raster.PixelMap, names, data: dict) -> np.ndarray:
     """(F, R, R) float32 images of the named fields of one snapshot, 0 on crack pixels (broken
-    triangles) and outside: every pixel finite, e1 in [0, 1/2), slipping in [0, 1], slip >= 0."""
+    triangles) and outside: every pixel finite (a non-finite value, which only a failed layer can
+    leave, is written 0), e1 in [0, 1/2), slipping in [0, 1], slip >= 0."""
     out = []
     for name in names:
         if name == "e1":
@@ -241,7 +242,10 @@ def finalize(out: Path, cfg, members: list[dict], results: dict, complete: bool,
                               bool(cfg.dataset.holdout))
     with atomic.replace(root / "stats.json") as f:
         json.dump(stats, f, indent=1)
-    files = [p for p in root.rglob("*") if p.is_file() and p.name != "README.md" and ".tmp" not in p.name]
+    # the data's size: every file but the card and the config copy (whose executor keys may differ
+    # between two runs of the same samples)
+    files = [p for p in root.rglob("*") if p.is_file() and p.name not in ("README.md", "config.toml")
+             and not p.name.endswith(".tmp")]
     stat = [p.stat() for p in files]
     size = (len(files), sum(st.st_size for st in stat), sum(getattr(st, "st_blocks", 0) * 512 for st in stat))
     with atomic.replace(root / "README.md") as f:       # last: it measures the others
