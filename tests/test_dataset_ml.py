@@ -259,3 +259,12 @@ def test_baseline_scores_every_split(run, tmp_path):
                        capture_output=True, text=True, env=dict(__import__("os").environ,
                                                                 PYTHONPATH=str(script.parent.parent)))
     assert p.returncode == 0 and "| cnn | test |" in p.stdout, p.stderr
+
+
+def test_out_into_a_finished_run_says_choose_a_new_out(run, capsys):
+    from torchcrack.cli import main
+    before = (run / "manifest.json").read_bytes()
+    assert main(["run", str(run / "config.toml"), "--out", str(run), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "holds a finished run (complete)" in err and "new --out" in err and "--resume" not in err
+    assert (run / "manifest.json").read_bytes() == before

@@ -3,7 +3,7 @@
   torchcrack run CONFIG [--out DIR] [--set section.key=value ...]   -> torchcrack.rundir.run
   torchcrack run [CONFIG] --resume RUN_DIR [--set ...]               -> torchcrack.rundir.resume
   torchcrack status RUN_DIR                                          -> torchcrack.runstatus.read
-  torchcrack stats RUN_DIR                                            -> torchcrack.runstats.write
+  torchcrack stats RUN_DIR (or RUN_DIR/dataset)                        -> torchcrack.runstats.write
   torchcrack theory1d [--out DIR] [--quick]                           -> torchcrack.oned.report.write_report
   torchcrack bench accuracy|speed|dataset|checkpoint|expert [--quick] [--whole-run] [--pairs N] [--out DIR]
                                                   -> torchcrack.bench.{accuracy,speed,dataset_cost,checkpoint,versus}.run
