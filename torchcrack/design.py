@@ -18,6 +18,8 @@ of ``[run] batch_size`` (torchcrack.chunk groups members by lattice seed). A des
 for lattice seeds, ``[sweep] seed = [s0, s1, ...]``, deals them round robin: member i gets
 ``seed[i % len(seed)]`` (again i alone), and each seed's members share that seed's lattice.
 A list with one seed per member gives every member its own lattice (and its own batch).
+(Before issue 24 every member of a random design drew its own lattice seed; an interrupted run
+directory of that time names other members and cannot be resumed by this code.)
 """
 from __future__ import annotations
 

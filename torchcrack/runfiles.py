@@ -52,6 +52,7 @@ class Snapshots:
         self.lattices: dict[int, Lattice] = {}
         self.writers: dict[int, dataset.Writer] = {}
         self.data = dataset.wanted(cfg)
+        self.splits: dict[int, str] | None = None       # member -> split (torchcrack.splits), when first needed
 
     def lattice(self, seed: int) -> Lattice:
         """Seed's lattice, built here once while it is the last seed asked for."""
@@ -65,9 +66,9 @@ class Snapshots:
         lat = self.lattice(seed)
         if seed not in self.writers:
             ds = self.cfg.dataset
-            if not hasattr(self, "splits"):
+            if self.splits is None:
                 from .splits import of_config
-                self.splits = of_config(self.cfg)       # member -> split, from root_seed and index alone
+                self.splits = of_config(self.cfg)       # from root_seed, index and parameters alone
             self.writers[seed] = dataset.Writer(self.out / "dataset", lat, ds.resolution, ds.fields,
                                                 ds.min_triangles, len(self.cfg.run.snapshots),
                                                 split_of=lambda m: self.splits[m["member"]])
