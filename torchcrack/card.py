@@ -148,6 +148,7 @@ def card(root: Path, cfg, meta, stats: dict, status: str, arrow: bool, provenanc
     solver, wall_seconds, hardware notes) or None; ``size``: (files, bytes, bytes allocated on the file
     system) of the dataset without the card."""
     prov = provenance or {}
+    table = "metadata.parquet" if arrow else "metadata.jsonl"
     sp = stats["splits"]
     present = [s for s in splits_mod.ALL if s in sp and sp[s]["samples"]]
     cols = list(meta.columns)
@@ -222,7 +223,7 @@ def card(root: Path, cfg, meta, stats: dict, status: str, arrow: bool, provenanc
     b += ["", "Images: row 0 is the top (y near L), column 0 the left; pixel (r, c) samples the triangle under its "
           "centre (torchcrack.raster).", "",
           "## Metadata columns", "",
-          "`metadata.parquet` holds every row (file names relative to this folder); `SPLIT/metadata.parquet` the "
+          f"`{table}` holds every row (file names relative to this folder); `SPLIT/{table}` the "
           "rows of one split (file names relative to SPLIT/).", "",
           "| column | meaning | units |", "|---|---|---|"]
     for c in cols:
@@ -252,7 +253,8 @@ def card(root: Path, cfg, meta, stats: dict, status: str, arrow: bool, provenanc
           "import datasets, pandas, torch, torchcrack.data",
           'ds = datasets.load_dataset("imagefolder", data_dir="PATH/dataset")   # DatasetDict: ' + ", ".join(
               s for s in present if s != "holdout"),
-          'df = pandas.read_parquet("PATH/dataset/metadata.parquet")            # every row, with its split',
+          ('df = pandas.read_parquet("PATH/dataset/metadata.parquet")            # every row, with its split' if arrow
+           else 'df = pandas.read_json("PATH/dataset/metadata.jsonl", lines=True)  # every row, with its split'),
           'train = torchcrack.data.CrackDataset("PATH/dataset", split="train"' +
           (f', fields={tuple(cfg.dataset.fields)!r}' if cfg.dataset.fields else '') + ")",
           "dl = torch.utils.data.DataLoader(train, batch_size=8, shuffle=True, num_workers=2)", "```", "",
