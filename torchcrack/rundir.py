@@ -525,6 +525,7 @@ def _finish(out: Path, cfg: config_mod.Config, members: list[dict], results: dic
         final = dict(manifest.data, **changes)      # on disk only once the dataset is written too
         faults.point("finishing")
         if dataset.wanted(cfg):
+            final["wall_seconds"] = manifest.elapsed()     # the card's time to generate
             _finish_dataset(out, cfg, members, results, final)
         keys = dict.fromkeys((*changes, "status", "error", "dataset"))      # in a fixed order
         manifest.update(**{k: final[k] for k in keys if k in final}, end=_now())
@@ -535,8 +536,9 @@ def _finish(out: Path, cfg: config_mod.Config, members: list[dict], results: dic
 def _finish_dataset(out: Path, cfg: config_mod.Config, members: list[dict], results: dict, manifest: dict) -> None:
     """Write the dataset's tables and card; a failure here fails a run that had completed."""
     try:
+        prov = dict(manifest, hardware=_hardware())
         manifest["dataset"] = dataset.finalize(out, cfg, members, results, manifest["status"] == "complete",
-                                               config_mod.to_toml(cfg), manifest["command"])
+                                               config_mod.to_toml(cfg), prov)
     except Exception as e:
         manifest["dataset"] = dict(status="incomplete", path="dataset", error=f"{type(e).__name__}: {e}")
         if manifest["status"] == "complete":
@@ -558,6 +560,19 @@ def _checkpoint(out: Path, c: Chunk, cfg: config_mod.Config, manifest: runfiles.
                       then="took the previous checkpoint" if ck is not None else
                       "started the chunk again from its beginning")
     return ck
+
+
+def _hardware() -> str:
+    """CPU model and cores of this machine, for the dataset card (no path, no host name)."""
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{model}, {os.cpu_count()} cores, {platform.system()} {platform.machine()}"
 
 
 def _record(out: Path, c: Chunk, res: dict, snaps: runfiles.Snapshots, finished: dict | None,

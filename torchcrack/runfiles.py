@@ -56,10 +56,14 @@ class Manifest:
         self.before = float(data.get("wall_seconds") or 0.0)
         self.t0 = time.perf_counter()
 
+    def elapsed(self) -> float:
+        """Wall seconds of every writer of the run so far, this one's included."""
+        return round(self.before + time.perf_counter() - self.t0, 3)
+
     def update(self, **changes) -> None:
         with self.mutex:
             self.data.update(changes)
-            self.data["wall_seconds"] = round(self.before + time.perf_counter() - self.t0, 3)
+            self.data["wall_seconds"] = self.elapsed()
             with atomic.replace(self.out / "manifest.json", before_rename=self.guard) as f:
                 json.dump(self.data, f, indent=2)
 
@@ -80,6 +84,7 @@ class Snapshots:
         self.lattices: dict[int, Lattice] = {}
         self.writers: dict[int, dataset.Writer] = {}
         self.data = dataset.wanted(cfg)
+        self.splits: dict[int, str] | None = None       # member -> split (torchcrack.splits), when first needed
 
     def lattice(self, seed: int) -> Lattice:
         """Seed's lattice, built here once while it is the last seed asked for."""
@@ -93,8 +98,12 @@ class Snapshots:
         lat = self.lattice(seed)
         if seed not in self.writers:
             ds = self.cfg.dataset
+            if self.splits is None:
+                from .splits import of_config
+                self.splits = of_config(self.cfg)       # from root_seed, index and parameters alone
             self.writers[seed] = dataset.Writer(self.out / "dataset", lat, ds.resolution, ds.fields,
-                                                ds.min_triangles, len(self.cfg.run.snapshots))
+                                                ds.min_triangles, len(self.cfg.run.snapshots),
+                                                split_of=lambda m: self.splits[m["member"]])
         return self.writers[seed]
 
     def write(self, m: dict, data: dict) -> None:
