@@ -261,10 +261,47 @@ def test_baseline_scores_every_split(run, tmp_path):
     assert p.returncode == 0 and "| cnn | test |" in p.stdout, p.stderr
 
 
-def test_out_into_a_finished_run_says_choose_a_new_out(run, capsys):
+def test_out_into_a_finished_run_says_choose_a_new_out_or_grow_it(run, capsys):
     from torchcrack.cli import main
     before = (run / "manifest.json").read_bytes()
     assert main(["run", str(run / "config.toml"), "--out", str(run), "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert "holds a finished run (complete)" in err and "new --out" in err and "--resume" not in err
+    assert "holds a finished run (complete)" in err and "new --out" in err
+    assert f"grow its random design in place: `torchcrack run --resume {run} --set sweep.samples=N`" in err
     assert (run / "manifest.json").read_bytes() == before
+
+
+def test_a_grown_design_keeps_its_first_layers_and_equals_a_fresh_run_of_the_larger_one(run, tmp_path, capsys):
+    """samples 8 -> 12 in place: the first 8 layers' files stay byte for byte, every file then equals
+    a fresh run of 12 (the manifest and the card's provenance aside); another change, or fewer
+    samples, is refused naming the key."""
+    import shutil
+
+    from resume_sweep import _files
+    from torchcrack.cli import main
+    grown = tmp_path / "grown"
+    shutil.copytree(run, grown)
+    for made_by_stats in ("stats.csv", "stats.png"):        # another test's `torchcrack stats` of the run
+        (grown / made_by_stats).unlink(missing_ok=True)
+    before = _files(grown)
+    assert main(["run", "--resume", str(grown), "--set", "sweep.samples=12", "--set", "run.C_end=2.0",
+                 "--quiet"]) == 2
+    assert "[run] C_end = 2.0" in capsys.readouterr().err
+    assert main(["run", "--resume", str(grown), "--set", "sweep.samples=6", "--quiet"]) == 2
+    assert "a design grows, never shrinks" in capsys.readouterr().err
+    assert main(["run", "--resume", str(grown), "--set", "sweep.samples=12", "--quiet"]) == 0
+    after = _files(grown)
+    per_layer = [k for k in before if not k.startswith("dataset/") or "/masks/" in k or "/cells/" in k
+                 or "/skeleton/" in k or "/fields/" in k]
+    per_layer = [k for k in per_layer if k.split("/")[0] in ("snapshots", "removals", "dataset")]
+    assert per_layer and all(after[k] == before[k] for k in per_layer)       # the first layers stay
+    (tmp_path / "c12.toml").write_text(RANDOM.replace("samples = 8", "samples = 12"))
+    assert main(["run", str(tmp_path / "c12.toml"), "--out", str(tmp_path / "fresh"), "--quiet"]) == 0
+    fresh = _files(tmp_path / "fresh")
+    assert sorted(after) == sorted(fresh)
+    assert [k for k in fresh if fresh[k] != after[k]] == []
+    man = json.loads((grown / "manifest.json").read_text())
+    assert man["stages"] == [8, 12] and man["resumes"][-1]["grown"] == [8, 12] and man["layers"] == 12
+    capsys.readouterr()
+    assert main(["run", "--resume", str(grown), "--set", "sweep.samples=12", "--quiet"]) == 0    # requeued: done
+    assert "nothing to do" in capsys.readouterr().out

@@ -312,6 +312,7 @@ def test_bad_paths_and_files_get_one_line(sweep, tmp_path, capsys):
     d = tmp_path / "garbled"
     d.mkdir()
     (d / "config.toml").write_text("[[[")
+    (d / "manifest.json").write_text(json.dumps(dict(status="complete", layers=8)))
     _one_line(["stats", str(d)], 2, "is not valid TOML", capsys)
     (tmp_path / "afile").write_text("x")
     _one_line(["theory1d", "--quick", "--quiet", "--out", str(tmp_path / "afile" / "sub")], 1, "Not a directory",

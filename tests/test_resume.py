@@ -161,7 +161,8 @@ def test_resume_refuses_a_changed_config_and_a_live_writer_and_leaves_a_finished
         assert capsys.readouterr().out.strip().endswith("complete already (8 layers); nothing to do")
     assert {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in whole.rglob("*") if p.is_file()} == before
     assert main(["run", cfg, "--out", str(whole), "--quiet"]) == 2       # without --resume: what to do instead
-    assert "holds a finished run (complete); choose another --out" in capsys.readouterr().err
+    assert "holds a finished run (complete); a finished run is never overwritten: choose a new --out" in \
+        capsys.readouterr().err
     # a live writer: a lock of this very process, fresh heartbeat
     out = tmp_path / "live"
     out.mkdir()

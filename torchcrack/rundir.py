@@ -244,8 +244,15 @@ def _occupied(out: Path) -> str:
         return (f"run directory {str(out)!r} exists and holds files that are not a run's; "
                 f"choose another --out")
     if finished(man):
-        return (f"run directory {str(out)!r} holds a finished run ({man['status']}); choose another --out "
-                f"(a finished run is never overwritten)")
+        grow = ""
+        try:
+            if config_mod.load(out / "config.toml").sweep.samples >= 1:
+                grow = (f", or grow its random design in place: `torchcrack run --resume {out} "
+                        f"--set sweep.samples=N`")
+        except config_mod.ConfigError:
+            pass
+        return (f"run directory {str(out)!r} holds a finished run ({man['status']}); a finished run is never "
+                f"overwritten: choose a new --out{grow}")
     return (f"run directory {str(out)!r} holds an unfinished run ({man.get('status')}); continue it with "
             f"`torchcrack run --resume {out}`, or choose another --out")
 
@@ -311,6 +318,9 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
     - A run that has finished (complete, or failed with every chunk done) is left as it is:
       nothing is written, and ``out`` is returned (:func:`finished` of its manifest tells which).
     - An interrupted or killed run is continued; finished chunks are not rerun.
+    - A random design is grown in place by a ``cfg`` whose only change is a larger ``[sweep]
+      samples``: the first layers' files stay byte for byte, the new layers are those a fresh run
+      of the larger design makes, and the tables, splits, statistics and card are rewritten.
     - A directory that holds no run yet (missing, empty, or what a kill before the manifest
       leaves: :func:`vacant`) is started by :func:`run`, from ``cfg`` or else from the
       config.toml the kill left.
@@ -341,6 +351,8 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
         raise NotARunError(f"{str(out)!r} is not a resumable run directory ({e})") from None
     if cfg is not None:
         changed = config_diff(stored, cfg, data)
+        if _growth(stored, cfg, changed):
+            changed = []
         if changed:
             key = changed[0]
             t, k = key.split(".")
@@ -352,7 +364,8 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
         # automatic keys: what the run resolved to (its chunks), not what this machine would choose
         kept = {k: getattr(stored.run, k) for k in AUTO_KEYS if not getattr(cfg.run, k)}
         stored = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, **kept)) if kept else cfg
-    if finished(data):
+    layers = len(stored.members())
+    if finished(data) and layers == data.get("layers"):
         return out                    # a requeue of a finished run: nothing to do, nothing written
     try:
         solver = config_mod.run_notes(stored.run.settings(), [m["tau"] for m in stored.members()])["solver"]
@@ -364,8 +377,12 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
     lock = runlock.acquire(out)
     try:
         data = manifest_of(out)           # as the last writer left it, now that none is live
-        if finished(data):
+        if finished(data) and layers == data.get("layers"):
             return out
+        if layers != data.get("layers"):  # a design grown: its config first, then the stage it adds
+            with atomic.replace(out / "config.toml", before_rename=lock.check) as f:
+                f.write(config_mod.to_toml(stored))
+            data["stages"] = plan_stages(data, layers)
         # every folder: the dataset's rows, masks and fields are written atomically too
         for d in [out, *sorted(p for p in out.rglob("*") if p.is_dir())]:
             atomic.remove_stale_temporaries(d)
@@ -375,8 +392,10 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
                     previous_wall_seconds=data.get("wall_seconds"))
         if lock.taken_over:
             note["stale_lock"] = lock.taken_over
+        if layers != data.get("layers"):
+            note["grown"] = [data.get("layers"), layers]
         data.update(status="running", end=None, error=None, writer=dict(pid=os.getpid(), host=runlock.host()),
-                    heartbeat=time.time(), resumes=data.get("resumes", []) + [note])
+                    heartbeat=time.time(), resumes=data.get("resumes", []) + [note], layers=layers)
         return _drive(stored, out, runfiles.Manifest(out, data, guard=lock.check), lock, progress)
     finally:
         lock.release()
@@ -392,16 +411,20 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
         cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solver=manifest.data["solver"]))
     # the solve method the run started with, as its solver (a run older than run.solve used CG)
     cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solve=recorded_solve(manifest.data)))
-    # a run directory made before the layout was recorded keeps its contiguous chunks
-    chunks = chunk_mod.plan(members, cfg.run.batch_size, cfg.run.workers,
-                            manifest.data.get("plan", "contiguous"))
+    chunks = plan(members, cfg, manifest.data)
     n_layers, C_end = len(members), cfg.run.C_end
     results: dict[int, dict] = {}
     ckpts: dict[int, dict | None] = {}
     sizes = {}                            # seed -> (sites, triangles), from the run's lattice files
+    final = runfiles.read_results(out)    # members.csv's finished layers: their chunk's last checkpoint was saved
     for c in chunks:                      # what a previous writer left: finished chunks and checkpoints
         if c.seed not in sizes:
             sizes[c.seed] = runfiles.lattice_sizes(out, c.seed, members[0]["seed"])
+        if all(m["member"] in final for m in c.members):
+            # finished (its checkpoints are gone once a run completes: a grown design, or a kill
+            # after they were removed); its rows are in series.csv or its part
+            results.update({m["member"]: final[m["member"]] for m in c.members})
+            continue
         ck = _checkpoint(out, c, cfg, manifest, *sizes[c.seed])
         part = runfiles.series_part(out, c.index)
         if ck is not None and ck["done"]:
@@ -543,6 +566,40 @@ def _finish_dataset(out: Path, cfg: config_mod.Config, members: list[dict], resu
         manifest["dataset"] = dict(status="incomplete", path="dataset", error=f"{type(e).__name__}: {e}")
         if manifest["status"] == "complete":
             manifest.update(status="failed", error=f"dataset: {type(e).__name__}: {e}")
+
+
+def plan_stages(manifest: dict, layers: int) -> list[int]:
+    """The manifest's ``stages`` with a last one of ``layers`` samples (see :func:`plan`)."""
+    stages = list(manifest.get("stages") or [int(manifest.get("layers") or layers)])
+    return stages + [layers] if stages[-1] < layers else stages
+
+
+def plan(members: list[dict], cfg: config_mod.Config, manifest: dict) -> list[Chunk]:
+    """The run's chunks (torchcrack.chunk.plan), numbered on across the stages of its design.
+
+    A random design grown from N1 to N2 samples (:func:`resume` with a larger ``[sweep] samples``)
+    keeps the chunks of its first N1 members and plans members N1 .. N2 - 1 apart, so that no
+    finished layer is run again; the manifest's ``stages`` lists each stage's sample count. A run
+    directory made before the layout was recorded keeps its contiguous chunks."""
+    stages = plan_stages(manifest, len(members))     # config.toml grown, the manifest not yet: a kill between
+    out, start = [], 0
+    for end in stages:
+        for c in chunk_mod.plan(members[start:end], cfg.run.batch_size, cfg.run.workers,
+                                manifest.get("plan", "contiguous")):
+            out.append(dataclasses.replace(c, index=len(out)))
+        start = end
+    return out
+
+
+def _growth(stored: config_mod.Config, cfg: config_mod.Config, changed: list[str]) -> bool:
+    """Whether the only change ``cfg`` makes to the run's config is a random design's larger
+    ``[sweep] samples`` (a design grown in place); ConfigError for one made smaller."""
+    if changed != ["sweep.samples"] or stored.sweep.samples < 1 or cfg.sweep.samples < 1:
+        return False
+    if cfg.sweep.samples < stored.sweep.samples:
+        raise config_mod.ConfigError(f"[sweep] samples = {cfg.sweep.samples} is fewer than the run's "
+                                     f"{stored.sweep.samples}: a design grows, never shrinks")
+    return True
 
 
 def _checkpoint(out: Path, c: Chunk, cfg: config_mod.Config, manifest: runfiles.Manifest,

@@ -152,18 +152,34 @@ def append_rows(path: Path, chunk: Chunk, t: dict) -> int:
 
 
 def merge_series(parts: list[Path], target: Path) -> None:
-    """Write the rows of ``parts`` to target, sorted by (member, step), under the header."""
-    rows = []
-    for p in parts:
-        rows += [r for r in tables.read_rows(p, len(SERIES_COLUMNS)) if r and r[0] != SERIES_COLUMNS[0]]
-    rows.sort(key=lambda r: (int(r[0]), int(r[1])))
+    """Write the rows of ``parts`` to target, sorted by (member, step), under the header.
+
+    The rows already in ``target`` stay (a grown design's earlier layers; a merge whose parts a
+    kill left behind), and each (member, step) is written once: merging again is harmless."""
+    rows = {}
+    for p in ([target] if target.exists() else []) + [p for p in parts if p != target]:
+        for r in tables.read_rows(p, len(SERIES_COLUMNS)):
+            if r and r[0] != SERIES_COLUMNS[0]:
+                rows[(int(r[0]), int(r[1]))] = r
     with atomic.replace(target, "w") as f:
         w = csv.writer(f)
         w.writerow(SERIES_COLUMNS)
-        w.writerows(rows)
+        w.writerows(rows[k] for k in sorted(rows))
     for p in parts:
         if p != target:
             p.unlink()
+
+
+def read_results(out: Path) -> dict[int, dict]:
+    """The finished layers of members.csv (status not ``pending``): member -> status,
+    first_break_C, n_broken_final, as :func:`write_members` wrote them; {} without a readable table."""
+    try:
+        with open(out / "members.csv", newline="") as f:
+            return {int(r["member"]): dict(status=r["status"], first_break_C=float(r["first_break_C"]),
+                                           n_broken_final=int(r["n_broken_final"]))
+                    for r in csv.DictReader(f) if r["status"] != "pending"}
+    except (OSError, KeyError, ValueError, TypeError, csv.Error):
+        return {}
 
 
 def write_members(out: Path, members: list[dict], results: dict[int, dict]) -> None:
