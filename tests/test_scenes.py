@@ -28,7 +28,7 @@ def test_a_config_argument_is_a_file_first_then_a_scene(tmp_path, monkeypatch):
     (tmp_path / "quick").write_text("[lattice]\nn = 10\n")           # a file of that name wins
     assert scenes.find("quick") == Path("quick")
     assert scenes.find("nothing.toml") == Path("nothing.toml")        # config.load then says not found
-    with pytest.raises(FileNotFoundError, match="the scenes are: dataset_small"):
+    with pytest.raises(FileNotFoundError, match="the scenes are: .*quick, .*paper/fig07"):
         scenes.path("nothing")
 
 

@@ -278,8 +278,12 @@ def test_an_old_run_directory_resumes_with_cg_under_set_and_its_own_config(tmp_p
     (out / "config.toml").write_text("\n".join(l for l in (out / "config.toml").read_text().splitlines()
                                                if not l.startswith("solve")))
 
-    def as_old():
+    from torchcrack import runfiles
+    members = config.load(out / "config.toml").members()
+
+    def as_old():        # interrupted before its chunk finished: no layer final in members.csv
         (out / "manifest.json").write_text(json.dumps(man))
+        runfiles.write_members(out, members, {})
     as_old()
     used.clear()
     assert main(["run", "--resume", str(out), "--set", "run.threads=1", "--quiet"]) == 0
