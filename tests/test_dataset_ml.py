@@ -271,6 +271,7 @@ def test_out_into_a_finished_run_says_choose_a_new_out_or_grow_it(run, capsys):
     assert (run / "manifest.json").read_bytes() == before
 
 
+@pytest.mark.slow      # three runs of the design: about 15 s
 def test_a_grown_design_keeps_its_first_layers_and_equals_a_fresh_run_of_the_larger_one(run, tmp_path, capsys):
     """samples 8 -> 12 in place: the first 8 layers' files stay byte for byte, every file then equals
     a fresh run of 12 (the manifest and the card's provenance aside); another change, or fewer

@@ -338,6 +338,7 @@ def test_a_closed_stdout_ends_quietly(sweep):
 
 # ---------------------------------------------------------------- 6. idempotent resume
 
+@pytest.mark.slow      # three runs of the sweep: about 13 s
 def test_one_command_line_starts_continues_and_finishes(sweep, tmp_path, capsys):
     """`run CONFIG --out DIR --resume` on nothing starts the run; on a directory a kill left with
     only its lock, or before its manifest, starts it too; requeued after it finished, does nothing."""
