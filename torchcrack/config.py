@@ -108,6 +108,7 @@ class Config:
 
 _TABLES = {"lattice": LatticeConfig, "model": ModelConfig, "run": RunConfig, "sweep": SweepConfig,
            "dataset": DatasetConfig}
+TABLES = _TABLES          # the tables and their dataclasses, in file order (public: torchcrack.configdoc)
 
 
 def _check_type(table: str, key: str, value, typ):
