@@ -45,7 +45,6 @@ def _rules() -> dict[str, list[rules.Rule]]:
 
 
 def _by_type(typ) -> str:
-    typ = eval(typ, vars(typing), vars(config)) if isinstance(typ, str) else typ
     if typ is bool:
         return "true or false"
     if typ is str:
@@ -61,6 +60,7 @@ def rows() -> list[tuple[str, str, str]]:
     out = []
     for table in config.TABLES:
         owner = getattr(cfg, table)
+        hints = typing.get_type_hints(type(owner))
         for f in dataclasses.fields(owner):
             value = getattr(owner, f.name)
             if dataclasses.is_dataclass(value):
@@ -69,7 +69,7 @@ def rows() -> list[tuple[str, str, str]]:
                 value = [dataclasses.asdict(v) for v in value]
             default = config._toml_value(value) if value is not None else "(none)"
             rs = found.get(f"{table}.{f.name}")
-            allowed = "; ".join(dict.fromkeys(r.describe(owner) for r in rs)) if rs else _by_type(f.type)
+            allowed = "; ".join(dict.fromkeys(r.describe(owner) for r in rs)) if rs else _by_type(hints[f.name])
             if table == "sweep" and f.name in state.RULES:
                 allowed = f"a list, each value {allowed}; or a range {{min, max, log}} (with samples)"
             if table == "sweep" and f.name == "samples":
