@@ -99,3 +99,44 @@ def test_in_memory_recorder_grows_the_peak_rss_as_little_as_keeping_nothing():
         assert p.returncode == 0, err
         grow[mode] = int(out.strip().splitlines()[-1]) / 1024
     assert grow["default"] <= 1.25 * grow["null"] + 8, grow
+
+
+SEEDS_SCRIPT = textwrap.dedent("""
+    import json, sys
+    from torchcrack import config, rundir
+    seeds = int(sys.argv[2])
+    text = '''
+    [lattice]
+    n = 12
+    L = 6.0
+    [run]
+    C_end = 1.5
+    dt_max = 0.005
+    images = false
+    snapshots = [1.2, 1.5]
+    workers = 1
+    [sweep]
+    Cs = [0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65]
+    seed = [%s]
+    ''' % ", ".join(str(s) for s in range(seeds))
+    open(sys.argv[1] + ".toml", "w").write(text)
+    rundir.run(config.load(sys.argv[1] + ".toml"), sys.argv[1])
+    print(next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:")))
+""")
+
+
+@pytest.mark.slow      # two runs of 104 and 200 layers: about 40 s
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/status")
+def test_peak_rss_of_a_whole_run_is_flat_in_layers_and_lattice_seeds(tmp_path):
+    """Issue 24 item 9: 200 layers over 25 lattice seeds peak within 10 % of 104 layers over 13,
+    the dataset's finishing included (the series merged and converted as streams, the overview
+    drawn from at most overview.MAX_TILES layers). Before, a sweep of 200 layers over 25 seeds
+    peaked at 1.31x one of 16 layers over 2 (the finishing held every series row in memory and
+    drew a tile per layer)."""
+    peaks = []
+    for seeds in (13, 25):
+        r = subprocess.run([sys.executable, "-c", SEEDS_SCRIPT, str(tmp_path / f"run{seeds}"), str(seeds)],
+                           capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+        peaks.append(int(r.stdout.strip().splitlines()[-1]))
+    assert peaks[1] <= 1.10 * peaks[0], peaks

@@ -17,7 +17,8 @@ file). SPLIT is the layer's split (torchcrack.splits: train, validation, test, h
                                    relative to dataset/, with its ``split``: :data:`COLUMNS` and the
                                    statistics of torchcrack.statistics.snapshot
   stats.json                       normalization statistics per split (torchcrack.datastats)
-  series.parquet                   the time series of every layer, long format (series.csv's columns)
+  series.parquet                   the time series of every layer, long format (series.csv's columns),
+                                   once the run has completed
   overview.png                     the final masks in a grid ordered by the swept parameters
   config.toml                      the resolved config that regenerates the dataset
   README.md                        dataset card, with the YAML header the Hub reads (torchcrack.card)
@@ -32,6 +33,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -220,14 +222,8 @@ def finalize(out: Path, cfg, members: list[dict], results: dict, complete: bool,
     meta = pd.DataFrame(rows, columns=list(COLUMNS) + stat_cols)
     if len(meta) == 0 or not meta["skeleton_file_name"].astype(bool).all():
         meta = meta.drop(columns=["skeleton_file_name"])        # no scikit-image (somewhere): no skeletons
-    series = _series(Path(out))
     arrow = have_pyarrow()
-    if arrow:
-        with atomic.replace(root / "series.parquet", "wb") as f:
-            series.to_parquet(f, index=False)
-    else:
-        with atomic.replace(root / "series.csv", "w") as f:
-            series.to_csv(f, index=False)
+    write_series(Path(out), root, arrow)
     if config_text:
         with atomic.replace(root / "config.toml") as f:
             f.write(config_text)
@@ -293,16 +289,26 @@ def _write_table(path: Path, df, schema) -> None:
             df.to_json(f, orient="records", lines=True)
 
 
-def _series(out: Path):
-    """series.csv (or, after an interruption, its parts) as one DataFrame sorted by (member, step)."""
-    import pandas as pd
+SERIES_INTEGERS = ("member", "step", "n_broken", "n_slip", "cg_iters", "rejected")
+
+
+def write_series(out: Path, root: Path, arrow: bool) -> None:
+    """The run's series.csv as ``root/series.parquet`` (or a CSV copy without pyarrow), streamed in
+    blocks so that memory stays flat in the rows. Only a run that has ended has series.csv; an
+    interrupted one's rows are in its parts until it completes, and its dataset has no series yet."""
+    src = out / "series.csv"
+    if not src.exists():
+        return
+    if not arrow:
+        with open(src, "rb") as i, atomic.replace(root / "series.csv", "wb") as o:
+            shutil.copyfileobj(i, o)
+        return
+    import pyarrow as pa
+    import pyarrow.csv as pcsv
+    import pyarrow.parquet as pq
     from .recorder import SERIES_COLUMNS
-    from . import tables
-    frames = [pd.read_csv(out / "series.csv")] if (out / "series.csv").exists() else []
-    for p in sorted(out.glob("series.part*.csv")):      # an interrupted run's chunk parts: no header,
-        rows = tables.read_rows(p, len(SERIES_COLUMNS))  # perhaps a torn last row
-        if rows:
-            frames.append(pd.DataFrame(rows, columns=list(SERIES_COLUMNS)).apply(pd.to_numeric))
-    if not frames:
-        return pd.DataFrame({c: pd.Series(dtype="float64") for c in SERIES_COLUMNS})
-    return pd.concat(frames, ignore_index=True).sort_values(["member", "step"], kind="stable").reset_index(drop=True)
+    types = {c: pa.int64() if c in SERIES_INTEGERS else pa.float64() for c in SERIES_COLUMNS}
+    reader = pcsv.open_csv(src, convert_options=pcsv.ConvertOptions(column_types=types))
+    with atomic.replace(root / "series.parquet", "wb") as f, pq.ParquetWriter(f, reader.schema) as w:
+        for batch in reader:
+            w.write_batch(batch)

@@ -1,4 +1,6 @@
-"""The overview picture of a dataset: each layer's final mask in a grid ordered by the swept parameters.
+"""The overview picture of a dataset: each layer's final mask in a grid ordered by the swept parameters
+(at most MAX_TILES layers, evenly spaced over the members, so that a large design draws a picture of
+bounded size).
 
 Columns follow Cs (or the first swept parameter when Cs is fixed), rows the other swept
 parameters (tau, mu, seed). When the members form a full grid (a cartesian design) each
@@ -16,6 +18,7 @@ from matplotlib.figure import Figure
 
 ORDER = ("Cs", "tau", "mu", "seed")
 TILE = 128          # pixels per tile at most (masks are max-pooled down to it)
+MAX_TILES = 100     # layers drawn at most: past it an evenly spaced subset (memory stays flat in layers)
 
 
 def layout(final) -> tuple[list[list[int | None]], str, list[str]]:
@@ -54,6 +57,9 @@ def overview_png(root: Path, meta, file) -> None:
     from PIL import Image
     final = meta.sort_values("snapshot").groupby("member", sort=True).tail(1).sort_values("member")
     final = final.reset_index(drop=True)
+    total = len(final)
+    if total > MAX_TILES:
+        final = final.iloc[np.linspace(0, total - 1, MAX_TILES).round().astype(int)].reset_index(drop=True)
     grid, across, down = layout(final)
     rows, cols = len(grid), len(grid[0])
     fig = Figure(figsize=(1.6 * cols + 0.4, (1.45 + 0.13 * (1 + len(down))) * rows + 0.35), dpi=100)
@@ -70,7 +76,8 @@ def overview_png(root: Path, meta, file) -> None:
             label = f"{across} = {row[across]:.3g}" + "".join(f"\n{k} = {row[k]:.3g}" for k in down)
             ax.set_title(label, fontsize=7)
     fig.suptitle(f"final masks (C = {final['C'].max():.3g}): {across} across"
-                 + (f", {', '.join(down)} down" if down else ""), fontsize=9)
+                 + (f", {', '.join(down)} down" if down else "")
+                 + (f"; {len(final)} of {total} layers, evenly spaced" if total > len(final) else ""), fontsize=9)
     fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=1 - (0.35 + 0.13 * (1 + len(down))) / fig.get_figheight(),
                         wspace=0.08, hspace=0.45)
     fig.savefig(file, format="png")

@@ -4,7 +4,9 @@ Only the driver (rundir) calls these: a run directory has one writer.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
+import heapq
 import json
 import os
 import threading
@@ -151,20 +153,43 @@ def append_rows(path: Path, chunk: Chunk, t: dict) -> int:
         return f.tell()
 
 
+def _key(r: list[str]) -> tuple[int, int]:
+    return int(r[0]), int(r[1])
+
+
 def merge_series(parts: list[Path], target: Path) -> None:
     """Write the rows of ``parts`` to target, sorted by (member, step), under the header.
 
     The rows already in ``target`` stay (a grown design's earlier layers; a merge whose parts a
-    kill left behind), and each (member, step) is written once: merging again is harmless."""
-    rows = {}
-    for p in ([target] if target.exists() else []) + [p for p in parts if p != target]:
-        for r in tables.read_rows(p, len(SERIES_COLUMNS)):
-            if r and r[0] != SERIES_COLUMNS[0]:
-                rows[(int(r[0]), int(r[1]))] = r
-    with atomic.replace(target, "w") as f:
-        w = csv.writer(f)
-        w.writerow(SERIES_COLUMNS)
-        w.writerows(rows[k] for k in sorted(rows))
+    kill left behind), and each (member, step) is written once: merging again is harmless.
+    Memory stays flat in the rows: each part (one chunk's layers) is sorted on its own into a
+    temporary file, and the sorted files and ``target`` are merged as streams."""
+    n = len(SERIES_COLUMNS)
+    sorted_parts = []
+    try:
+        for i, p in enumerate(p for p in parts if p != target):
+            rows = sorted((r for r in tables.read_rows(p, n) if r and r[0] != SERIES_COLUMNS[0]), key=_key)
+            tmp = target.with_name(f".{target.name}.sorted{i}.tmp")       # removed by a resume if killed
+            with open(tmp, "w", newline="") as f:
+                csv.writer(f).writerows(rows)
+            sorted_parts.append(tmp)
+        with contextlib.ExitStack() as files:
+            streams = [csv.reader(files.enter_context(open(p, newline=""))) for p in sorted_parts]
+            if target.exists():
+                old = csv.reader(files.enter_context(open(target, newline="")))
+                next(old, None)                                      # its header
+                streams.append(old)
+            with atomic.replace(target, "w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(SERIES_COLUMNS)
+                last = None
+                for r in heapq.merge(*streams, key=_key):
+                    if _key(r) != last:
+                        w.writerow(r)
+                        last = _key(r)
+    finally:
+        for tmp in sorted_parts:
+            tmp.unlink(missing_ok=True)
     for p in parts:
         if p != target:
             p.unlink()
