@@ -36,7 +36,7 @@ class ProgressBar:
         from tqdm import tqdm
         tty = stream.isatty()
         self.bar = tqdm(total=1.0, file=stream, mininterval=0.25 if tty else 10.0, leave=True, dynamic_ncols=tty,
-                        bar_format="{percentage:3.0f}%|{bar}| {desc} [{elapsed}<{remaining}]", disable=None if tty else False)
+                        bar_format="{percentage:3.0f}%|{bar}| {desc} [{elapsed}<{remaining}]")
 
     def __call__(self, info: dict) -> None:
         chunks = f", chunks {info['chunks_done']}/{info['chunks']}" if info.get("chunks", 1) > 1 else ""
