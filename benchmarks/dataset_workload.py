@@ -1,0 +1,75 @@
+"""The users' workload (issue 26 item 1): a dataset design run by torchcrack beside the single-layer
+expert script on the same parameter points, CPU and wall time per layer.
+
+Rows, each a fresh subprocess (or two) timed from here (wall; user + system CPU of the children):
+- ``torchcrack, default executor``: ``torchcrack run CONFIG`` as a user runs it (workers auto);
+- ``torchcrack, one process``: the same with ``--set run.workers=1``;
+- ``expert, one process``: ``torchcrack.bench.expert.simulate`` (numpy + one CHOLMOD factor, a rank-3
+  downdate per break, one solve per trial) on each member's lattice and parameters, one after another;
+- ``expert, 2 processes``: the members split in two halves, run side by side (the wall-time bar).
+torchcrack also writes its snapshots, images and dataset; the expert script only simulates. The
+ratio columns compare CPU per layer with the expert's one process, and wall time with the expert's
+two processes. Needs scikit-sparse (CHOLMOD) for the expert.
+
+    python benchmarks/dataset_workload.py [CONFIG]      # default configs/dataset_small.toml
+"""
+from __future__ import annotations
+
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+EXPERT = r"""
+import sys, torch
+torch.set_num_threads(1)
+from torchcrack import config
+from torchcrack.bench import expert
+from torchcrack.chunk import lattice_of
+cfg = config.load(sys.argv[1])
+members = cfg.members()[int(sys.argv[2])::int(sys.argv[3])]
+for m in members:
+    expert.simulate(lattice_of(cfg.lattice, m["seed"]), m["mu"], m["tau"], m["Cs"], cfg.run.C_end,
+                    dt_max=cfg.run.dt_max, dt_min=cfg.run.dt_min, dt_growth=cfg.run.dt_growth)
+print(len(members))
+"""
+
+
+def timed(commands: list[list[str]]) -> tuple[float, float]:
+    """(wall, CPU) seconds of the commands run side by side, CPU summed over their process trees."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    procs = [subprocess.Popen(c, stdout=subprocess.DEVNULL) for c in commands]
+    for p in procs:
+        if p.wait() != 0:
+            raise SystemExit(f"failed: {' '.join(p.args)}")
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def main() -> None:
+    from torchcrack import config
+    path = sys.argv[1] if len(sys.argv) > 1 else "configs/dataset_small.toml"
+    layers = len(config.load(path).members())
+    tc = [sys.executable, "-m", "torchcrack", "run", path, "--quiet"]
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = [("torchcrack, default executor", timed([tc + ["--out", os.path.join(tmp, "a")]])),
+                ("torchcrack, one process", timed([tc + ["--out", os.path.join(tmp, "b"), "--set", "run.workers=1"]])),
+                ("expert, one process", timed([[sys.executable, "-c", EXPERT, path, "0", "1"]])),
+                ("expert, 2 processes", timed([[sys.executable, "-c", EXPERT, path, str(k), "2"] for k in (0, 1)]))]
+    cpu_bar = rows[2][1][1] / layers
+    wall_bar = rows[3][1][0] / layers
+    print(f"{path}: {layers} layers; CPU ratio against the expert's one process, wall ratio against its two")
+    print("| run | wall s | CPU s | wall s per layer | CPU s per layer | CPU ratio | wall ratio |")
+    print("|---|---|---|---|---|---|---|")
+    for name, (wall, cpu) in rows:
+        print(f"| {name} | {wall:.1f} | {cpu:.1f} | {wall / layers:.2f} | {cpu / layers:.2f} | "
+              f"{cpu / layers / cpu_bar:.2f} | {wall / layers / wall_bar:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
