@@ -22,12 +22,14 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from . import rules
+
 PROCESS_BYTES = 260e6         # torch and torchcrack imported
 LATTICE_BYTES = 900.0         # per site: points, triangles, areas, the Delaunay's tables
 LAYER_BYTES = 6500.0          # per site, the first layer of a chunk: operator, factor, fields
 MORE_LAYER_BYTES = 1500.0     # per site, each further layer of the chunk
 MEMBER_BYTES = 2000.0         # per layer, in the driver: its member dict, result, table rows
-MAX_LAYERS = 10_000_000       # a members table of ~500 MB and a design of minutes before any step
+MAX_LAYERS = rules.SAMPLES_MAX   # a members table of ~500 MB and a design of minutes before any step
 LARGE_WORK = 10_000_000       # layers x sites x C_end from which the run's estimate is printed first
 
 

@@ -170,10 +170,12 @@ def check(data: dict, members: list[int], sites: int | None = None, triangles: i
             _expect(f"dtype {t.dtype}, not {kind}", f"state.{name}", t.dtype == kind)
 
 
-def load_checked(path: str | Path, members: list[int], **expect) -> tuple[dict | None, list[tuple[Path, str]]]:
+def load_checked(path: str | Path, members: list[int] | None = None,
+                 **expect) -> tuple[dict | None, list[tuple[Path, str]]]:
     """The first of the checkpoint at ``path`` and its ``.prev`` that exists, matches its digest
-    and passes :func:`check` (``expect``: sites, triangles, dtype); None if neither does. Also
-    the files rejected on the way, with their reasons (the caller sets them aside and notes it)."""
+    and (with ``members``) passes :func:`check` (``expect``: sites, triangles, dtype); None if
+    neither does. Also the files rejected on the way, with their reasons (the caller sets them
+    aside and notes it)."""
     path = Path(path)
     rejected = []
     for p in (path, previous_of(path)):
@@ -181,7 +183,8 @@ def load_checked(path: str | Path, members: list[int], **expect) -> tuple[dict |
             continue
         try:
             data = _read(p)
-            check(data, members, **expect)
+            if members is not None:
+                check(data, members, **expect)
         except CheckpointError as e:
             rejected.append((p, str(e)))
             continue
@@ -192,11 +195,4 @@ def load_checked(path: str | Path, members: list[int], **expect) -> tuple[dict |
 def load(path: str | Path) -> dict | None:
     """The checkpoint at ``path`` (or its ``.prev`` if that one is missing, torn or damaged);
     None if neither. Its digest is checked, its schema not (see :func:`load_checked`)."""
-    path = Path(path)
-    for p in (path, previous_of(path)):
-        if p.exists():
-            try:
-                return _read(p)
-            except CheckpointError:
-                continue
-    return None
+    return load_checked(path)[0]

@@ -385,6 +385,18 @@ def usable_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def cpu_model() -> str:
+    """This machine's CPU model (Linux's /proc/cpuinfo, else what platform knows), for reports and cards."""
+    import platform
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def cluster_cores(scheduler: str) -> int:
     """The threads of the workers on the Dask scheduler at ``scheduler`` (a short-lived client)."""
     with _distributed().Client(scheduler) as client:

@@ -133,7 +133,7 @@ THREADS = Rule("threads", lambda v, _: _integer(v) and 0 <= v <= THREADS_MAX,
 
 # ---- [sweep] random design (design.random_design, design.Range); a range is named by its
 # parameter (Cs.min), and its bounds also obey that parameter's [model] rule
-SAMPLES_MAX = 10_000_000       # torchcrack.budget.MAX_LAYERS: a design past it is refused before it is drawn
+SAMPLES_MAX = 10_000_000       # also the most layers of any run (torchcrack.budget.MAX_LAYERS)
 SAMPLES = Rule("samples", lambda v, _: _integer(v) and 1 <= v <= SAMPLES_MAX, f"an integer in [1, {SAMPLES_MAX:,}]")
 ROOT_SEED = integer("root_seed", 0)
 RANGE = (Rule("min", lambda v, _: _finite(v), "a finite number"),

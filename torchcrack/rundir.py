@@ -621,15 +621,7 @@ def _checkpoint(out: Path, c: Chunk, cfg: config_mod.Config, manifest: runfiles.
 
 def _hardware() -> str:
     """CPU model and cores of this machine, for the dataset card (no path, no host name)."""
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} cores, {platform.system()} {platform.machine()}"
+    return f"{executor_mod.cpu_model()}, {os.cpu_count()} cores, {platform.system()} {platform.machine()}"
 
 
 def _record(out: Path, c: Chunk, res: dict, snaps: runfiles.Snapshots, finished: dict | None,

@@ -19,18 +19,12 @@ import scipy
 import torch
 
 from .. import __version__, atomic
+from ..executor import cpu_model
 
 
 def machine() -> str:
     """One line naming the machine, the library versions and the thread counts."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     return (f"{platform.machine()}, {cpu}, {os.cpu_count()} cores; torch {torch.__version__} "
             f"({torch.get_num_threads()} threads, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}), "
             f"numpy {np.__version__}, scipy {scipy.__version__}, torchcrack {__version__}, "
