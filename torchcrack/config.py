@@ -19,17 +19,15 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import typing
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from . import design, lattice, rules, splits as splits_mod, state
 from .design import Range
 from .executor import EXECUTORS
+from .rules import ConfigError
 from .stepping import SETTINGS_RULES, Settings, run_notes  # noqa: F401 (run_notes: for rundir)
-
-
-class ConfigError(ValueError):
-    """A configuration key is unknown, of the wrong type, or out of range."""
 
 
 @dataclass(frozen=True)
@@ -106,9 +104,9 @@ class Config:
         return design.members(self)
 
 
-_TABLES = {"lattice": LatticeConfig, "model": ModelConfig, "run": RunConfig, "sweep": SweepConfig,
-           "dataset": DatasetConfig}
-TABLES = _TABLES          # the tables and their dataclasses, in file order (public: torchcrack.configdoc)
+# the tables and their dataclasses, in file order (also read by torchcrack.configdoc and rundir)
+TABLES = {"lattice": LatticeConfig, "model": ModelConfig, "run": RunConfig, "sweep": SweepConfig,
+          "dataset": DatasetConfig}
 
 
 def _check_type(table: str, key: str, value, typ):
@@ -174,12 +172,12 @@ def from_dict(data: dict) -> Config:
         raise ConfigError("config must be a table of tables")
     parts = {}
     for table, value in data.items():
-        if table not in _TABLES:
-            raise ConfigError(f"unknown table [{table}]; allowed: {', '.join('[' + t + ']' for t in _TABLES)}")
+        if table not in TABLES:
+            raise ConfigError(f"unknown table [{table}]; allowed: {', '.join('[' + t + ']' for t in TABLES)}")
         if not isinstance(value, dict):
             raise ConfigError(f"[{table}] must be a table, got {value!r}")
-        cls = _TABLES[table]
-        types = {f.name: f.type for f in fields(cls)}
+        cls = TABLES[table]
+        types = typing.get_type_hints(cls)          # the annotations are strings (__future__)
         kw = {}
         for key, v in value.items():
             if key not in types:
@@ -191,7 +189,7 @@ def from_dict(data: dict) -> Config:
                 parse = splits_mod.parse_splits if key == "splits" else splits_mod.parse_holdout
                 kw[key] = parse(v, ConfigError)
                 continue
-            typ = eval(types[key]) if isinstance(types[key], str) else types[key]
+            typ = types[key]
             if table == "sweep" and key in design.PARAMS:
                 typ = tuple[float, ...]
             kw[key] = _check_type(table, key, v, typ)
@@ -254,7 +252,7 @@ def _toml_value(v) -> str:
 def to_toml(cfg: Config) -> str:
     """The resolved config, every default filled in, as TOML that :func:`load` reads back."""
     out = []
-    for table in _TABLES:
+    for table in TABLES:
         out.append(f"[{table}]")
         for k, v in dataclasses.asdict(getattr(cfg, table)).items():
             if table == "sweep" and k == "samples" and v == 0:

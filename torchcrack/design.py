@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import rules
+from .rules import ConfigError
 
 PARAMS = ("mu", "tau", "Cs")
 STREAM = {"mu": 0, "tau": 1, "Cs": 2, "seed": 3}
@@ -51,7 +52,6 @@ class Range:
 
 
 def _error(msg: str):
-    from .config import ConfigError      # config imports this module
     return ConfigError(msg)
 
 
@@ -79,14 +79,12 @@ def parse_range(key: str, value: dict) -> Range:
     if not isinstance(log, bool):
         raise _error(f"{where}.log must be true or false, got {log!r}")
     r = Range(value["min"], value["max"], log)
-    from .config import ConfigError
     check_range(key, r, "[sweep] ", ConfigError)
     return Range(float(r.min), float(r.max), log)
 
 
 def validate(sweep, given: set[str]) -> None:
     """Check the design rules of a SweepConfig; ``given`` are the keys the TOML table set."""
-    from .config import ConfigError
     random = "samples" in given
     if random:
         rules.SAMPLES.check(sweep.samples, sweep, "[sweep] samples", ConfigError)

@@ -17,6 +17,11 @@ from dataclasses import dataclass
 from typing import Any, Callable, Iterable
 
 
+class ConfigError(ValueError):
+    """A configuration key is unknown, of the wrong type, or out of range (re-exported by
+    :mod:`torchcrack.config`; defined here, below every module that raises it)."""
+
+
 @dataclass(frozen=True)
 class Rule:
     """One setting's range.

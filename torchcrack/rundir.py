@@ -82,7 +82,7 @@ def _chunks(members: list[dict], workers: int) -> list[tuple[int, list[dict]]]:
 def _settings_diff(old: config_mod.Config, new: config_mod.Config) -> list[str]:
     """``table.key`` of every value that differs between two configs, less the HOW_KEYS."""
     out = []
-    for table in config_mod._TABLES:
+    for table in config_mod.TABLES:
         a, b = dataclasses.asdict(getattr(old, table)), dataclasses.asdict(getattr(new, table))
         out += [f"{table}.{k}" for k in a if a[k] != b.get(k) and f"{table}.{k}" not in HOW_KEYS]
     return out

@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 from .. import Layers, Settings, make_lattice, simulate, solvers, stepping
+from . import window
 from ..stiffness import assemble
 
 WHOLE_FULL = dict(n=100, L=10 * math.sqrt(2), C_end=10.0, snapshots=(0.86, 0.97, 1.46, 10.0))   # configs/fig7.toml
@@ -168,16 +169,15 @@ def batch_vs_alone(n: int = 40, B: int = 16, C_end: float = 1.3, sample: int = 4
                    say=print, lattice=None) -> list[dict]:
     """Per layer, B layers of the Fig. 7 scene at n in one batch against ``sample`` of them alone.
 
-    The layers are :func:`torchcrack.bench.speed.spread_layers`' (tau and Cs spread by +-5 %),
+    The layers are :func:`torchcrack.bench.window.spread_layers`' (tau and Cs spread by +-5 %),
     default settings to C_end; one process, the simulate calls timed by process time (CPU) and
     wall clock, setup included. Pair k runs the batch first for even k, the single layers first
     for odd k. Each row: the pair's per-layer times, their ratios batch / alone, and whether every
     sampled layer alone equals its batch row bit for bit (series and final u). ``lattice``: the
     scene's lattice at n, if the caller has it already."""
-    from . import speed
-    p = speed.FULL
+    p = window.FULL
     lat = lattice if lattice is not None else make_lattice("random", n, p.L, 0.5, 0)
-    layers = speed.spread_layers(p, B)
+    layers = window.spread_layers(p, B)
     picks = np.unique(np.linspace(0, B - 1, sample).round().astype(int)).tolist()
     settings = Settings(C_end=C_end)
 
@@ -219,11 +219,10 @@ def batch_runs(quick: bool, say=print) -> list[dict]:
     batch ``[run] batch_size = 0`` resolves to there (:func:`torchcrack.chunk.auto_batch`), or 2 where
     that is 1 (to show what a batch would cost); :func:`batch_vs_alone`'s rows, each with ``auto``."""
     from .. import chunk
-    from . import speed
     plan = BATCH_RUNS_QUICK if quick else BATCH_RUNS_FULL
     rows = []
     for n in plan["ns"]:
-        lat = make_lattice("random", n, speed.FULL.L, 0.5, 0)
+        lat = make_lattice("random", n, window.FULL.L, 0.5, 0)
         sites = lat.n_sites
         auto = chunk.auto_batch(sites)
         B = auto if auto > 1 else 2
@@ -257,7 +256,7 @@ def whole_run(quick: bool, say=print) -> list[dict]:
 
 def markdown(rows: list[dict], split: list[dict], whole: list[dict] | None, md_table,
              factors: list[dict] = (), batches: list[dict] | None = None) -> list[str]:
-    """The backend sections of speed.md."""
+    """The backend sections of window.md."""
     lines = ["", "## Factor backends (issue 10)", ""]
     if factors:
         cols = [("n_unknowns", "unknowns"), ("solver", "solver"), ("factor_ms", "factor ms")]

@@ -7,10 +7,10 @@ stricter bars are measured and printed beside it, without a verdict: the same sc
 in torchcrack's SuperLU options (``"splu-symmetric"``: half the fill, a solve about 0.65x as dear at
 n = 40) and with its CHOLMOD factor (``"cholmod"``, where scikit-sparse imports; a solve about 0.15x
 as dear). Each plain step is timed on the same lattice and layer as the difference of
-two runs (to ``speed.CALM_C`` and ``steps`` steps of dt_max = 0.001 further), so that its setup and
+two runs (to ``window.CALM_C`` and ``steps`` steps of dt_max = 0.001 further), so that its setup and
 factorization drop out; the median of ``reps`` such differences (a best-of of a difference is
 biased low). torchcrack's side is the speed bench's calm window (``steps`` steps per layer from
-``speed.CALM_C``; nothing slips or breaks, each step tests the extrapolated guess with one product
+``window.CALM_C``; nothing slips or breaks, each step tests the extrapolated guess with one product
 with K, and most steps are taken several at a time by :mod:`torchcrack.ahead`), best of ``reps``,
 per layer-trial.
 Targets: n = 10, B = 1 within 1.5x the plain step; n = 40, B = 16 at most 0.5x per layer.
@@ -23,17 +23,17 @@ import statistics
 
 from .. import make_lattice, solvers
 from ..operator import build
-from . import expert, speed
+from . import expert, window
 
 TARGETS = {(10, 1): 1.5, (40, 16): 0.5}     # (n, B) -> at most this x the plain step
 
 
-def plain_step_ms(lat, p: speed.Plan, steps: int, cpu: bool = False, factor: str = "splu") -> float:
+def plain_step_ms(lat, p: window.Plan, steps: int, cpu: bool = False, factor: str = "splu") -> float:
     """ms per step of the expert's script with ``factor`` in the calm stretch; NaN if the difference
     is not positive."""
     kw = dict(mu=p.mu, tau=p.tau, Cs=p.Cs, factor=factor)
-    short = expert.simulate(lat, C_end=speed.CALM_C, **kw)
-    long = expert.simulate(lat, C_end=speed.CALM_C + 1e-3 * steps, **kw)
+    short = expert.simulate(lat, C_end=window.CALM_C, **kw)
+    long = expert.simulate(lat, C_end=window.CALM_C + 1e-3 * steps, **kw)
     if long.n_broken or long.series["n_slip"].any():
         raise RuntimeError("calm.plain_step_ms: the window is not calm (a slip or a break)")
     key = "cpu_s" if cpu else "wall_s"
@@ -48,20 +48,20 @@ def calm_vs_plain(ns=(10, 40), batches=(1, 16), reps: int = 3, steps: int = 100,
     CHOLMOD: NaN where scikit-sparse does not import) and their ratios. ``cpu``: the plain steps by
     process time (the caller then times the windows by process time too, as
     ``benchmarks/calm_plain.py`` does)."""
-    p = dataclasses.replace(speed.FULL, passes=steps)
+    p = dataclasses.replace(window.FULL, passes=steps)
     factors = ("splu", "splu-symmetric") + (("cholmod",) if solvers.installed("cholmod") else ())
     rows = []
     for n in ns:
         lat = make_lattice("random", n, p.L, 0.5, 0)
         op = build(lat)
-        calm, _ = speed.warm_states(lat, op, p)
+        calm, _ = window.warm_states(lat, op, p)
         best = {B: math.inf for B in batches}
         plains = {f: [] for f in factors}
         for _ in range(reps):        # alternating: the plain steps, then each batch
             for f in factors:
                 plains[f].append(plain_step_ms(lat, p, steps, cpu, f))
             for B in batches:
-                w = speed.window(op, speed.spread_layers(p, B), speed.repeat(calm, B), p)
+                w = window.window(op, window.spread_layers(p, B), window.repeat(calm, B), p)
                 best[B] = min(best[B], 1e3 * w["wall"] / max(w["solves"], 1))
         plain = {f: _median_finite(plains.get(f, [])) for f in ("splu", "splu-symmetric", "cholmod")}
         for B in batches:
