@@ -8,9 +8,10 @@ import torch
 import torchcrack as tc
 from torchcrack import ahead, cg, slip, stepping
 from torchcrack.operator import columns
+from torchcrack.settings import Tuning
 from torchcrack.stepping import MemoryRecorder
 
-H_MAX = ahead.H_MAX     # as shipped (the runs below set it)
+H_MAX = ahead.H_MAX     # as shipped (Tuning.ahead_steps; the runs below set it)
 
 # dt_max is twice the default in every scene: half the steps to compare, the same code paths
 SCENES = {
@@ -32,11 +33,11 @@ SCENES = {
 }
 
 
-def _run(scene, monkeypatch, h_max):
-    """One run of ``scene`` = (n, layers, settings) with H_MAX = h_max: (result, recorder, steps taken
-    ahead, steps taken ahead in which some site slipped)."""
+def _run(scene, monkeypatch, h_max, slip_width=ahead.SLIP_WIDTH):
+    """One run of ``scene`` = (n, layers, settings) with at most h_max steps ahead a call (0: none) and
+    slipping steps ahead on lattices up to slip_width: (result, recorder, steps taken ahead, steps taken
+    ahead in which some site slipped)."""
     n, lay, s = scene
-    monkeypatch.setattr(ahead, "H_MAX", h_max)
     taken, slipping = [], []
     real = ahead.run_ahead
 
@@ -49,7 +50,8 @@ def _run(scene, monkeypatch, h_max):
 
     monkeypatch.setattr(ahead, "run_ahead", counted)
     rec = MemoryRecorder()
-    r = tc.simulate(tc.make_lattice("random", n, 10.0, 0.5, 0), tc.Layers.of(**lay), tc.Settings(**s), recorder=rec)
+    r = tc.simulate(tc.make_lattice("random", n, 10.0, 0.5, 0), tc.Layers.of(**lay), tc.Settings(**s), recorder=rec,
+                    tuning=Tuning(ahead_steps=h_max, ahead_slip_width=slip_width))
     return r, rec, sum(taken), sum(slipping)
 
 
@@ -100,11 +102,10 @@ def test_slipping_steps_run_ahead_only_without_slip_iters(dtype, monkeypatch):
     n, lay, s = SCENES["sliding"]
     s = dict(s, C_end=1.2, dtype=dtype)
     for iters, narrow in ((0, True), (1, True), (0, False)):
-        if not narrow:
-            monkeypatch.setattr(ahead, "SLIP_WIDTH", 100)
         scene = (n, lay, dict(s, slip_iters=iters))
-        loop, loop_rec, _, _ = _run(scene, monkeypatch, 0)
-        fast, fast_rec, taken, slipping = _run(scene, monkeypatch, H_MAX)
+        width = ahead.SLIP_WIDTH if narrow else 100
+        loop, loop_rec, _, _ = _run(scene, monkeypatch, 0, width)
+        fast, fast_rec, taken, slipping = _run(scene, monkeypatch, H_MAX, width)
         assert taken > 0 and (slipping > 0) == (iters == 0 and narrow)
         assert stepping._same(loop.state, fast.state)
         for k, v in loop_rec.series().items():

@@ -53,16 +53,27 @@ def test_simulate_stopped_and_continued_is_the_same_run(solver, solve):
     assert (whole.n_broken > 0).all()
     assert (whole.state.factor_base > 0).any() == (solver != "cholmod")
     from torchcrack import stepping
+    built = []
+    real_init = stepping._Relaxation.__init__
+
+    def counted(self, *a, **k):
+        built.append(1)
+        real_init(self, *a, **k)
     for cut, replay in ((240, True), (300, True), (300, False)):
         # before the pass after a layer's cut-th step (a pass may take many calm steps: torchcrack.ahead)
         part = tc.simulate(lat, layers, s, stop=lambda st: bool((st.steps > cut).any()))
         assert "incomplete" in part.status and (part.state.n_broken > 0).any()
-        if replay:                  # as in a fresh process: rebuilt from the removal history
-            stepping._last.clear()
-        else:                       # the same process: the stopped call's relaxation is reused
-            assert stepping._last["state"] is part.state
-        rest = tc.simulate(lat, layers, s, state=part.state)
-        assert not stepping._last
+        assert part.handoff is not None and part.handoff.state is part.state
+        stepping._Relaxation.__init__ = counted
+        try:
+            if replay:              # as in a fresh process: rebuilt from the removal history
+                rest = tc.simulate(lat, layers, s, state=part.state)
+            else:                   # the same process: the stopped call's relaxation is taken over
+                rest = tc.simulate(lat, layers, s, state=part.state, handoff=part.handoff)
+        finally:
+            stepping._Relaxation.__init__ = real_init
+        assert len(built) == (1 if replay else 0) and rest.handoff is None
+        built.clear()
         for f in tc.State.__dataclass_fields__:
             a, b = getattr(rest.state, f), getattr(whole.state, f)
             assert torch.equal(a.nan_to_num(), b.nan_to_num()) if a.is_floating_point() else torch.equal(a, b), f
@@ -71,7 +82,6 @@ def test_simulate_stopped_and_continued_is_the_same_run(solver, solve):
         order = np.lexsort((both["step"], both["member"]))
         for k in whole.series:
             assert np.array_equal(both[k][order], whole.series[k][tail]), k
-    stepping._last.clear()
     wiped = part.state.set(broke_step=torch.full_like(part.state.broke_step, -1))
     drift = tc.simulate(lat, layers, s, state=wiped)
     assert not torch.equal(drift.state.u, whole.state.u)

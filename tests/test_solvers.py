@@ -212,15 +212,16 @@ def test_factor_stays_exact_through_over_a_hundred_breaks(op, solver):
 
 def test_direct_solve_tests_the_guess_only_where_it_can_pass(lat, monkeypatch):
     """solve = "direct": a layer tests its extrapolated U (one product with K) after a trial that kept
-    its guess and removed nothing, on the first step and every GUESS_EVERY steps; otherwise it
+    its guess and removed nothing, on the first step and every Tuning.guess_every steps; otherwise it
     solves at once. Recorded per solve on two cracking layers (one slipping, one sticky, whose
     guesses pass until a removal): the products with K are the tested guesses, every kept guess
     was a tested one, no trial after a removal tests but on the periodic recheck, and few trials
-    that did not keep their guess tested it. With GUESS_EVERY = 1 every trial tests. (The loop's
+    that did not keep their guess tested it. With guess_every = 1 every trial tests. (The loop's
     own trials: the calm steps that torchcrack.ahead takes several at a time test their guesses
     outside cg.direct, tests/test_ahead.py.)"""
-    from torchcrack import ahead, cg, stepping, stiffness
-    monkeypatch.setattr(ahead, "H_MAX", 0)
+    from torchcrack import cg, settings as settings_mod, stiffness
+    from torchcrack.settings import Tuning
+    loop_only = Tuning(ahead_steps=0)
     calls, seen = [], []
     bind = stiffness.Stiffness.bind
 
@@ -233,10 +234,10 @@ def test_direct_solve_tests_the_guess_only_where_it_can_pass(lat, monkeypatch):
         seen.append((check & active, active, active & (res.iterations == 0)))
         return res
     monkeypatch.setattr(stiffness.Stiffness, "bind", counting)
-    monkeypatch.setitem(stepping.LINEAR, "direct", recording)
+    monkeypatch.setitem(settings_mod.LINEAR, "direct", recording)
     layers, settings = tc.Layers.of([1.0, 1.0], [0.01, 0.01], [0.5, math.inf]), tc.Settings(C_end=1.3, solve="direct")
     states = []
-    run = tc.simulate(lat, layers, settings,
+    run = tc.simulate(lat, layers, settings, tuning=loop_only,
                       progress=lambda st: states.append((st.broke.clone(), st.guess.clone(), st.steps.clone())))
     tested = sum(int(t.sum()) for t, _, _ in seen)
     kept = sum(int(k.sum()) for _, _, k in seen)
@@ -251,10 +252,9 @@ def test_direct_solve_tests_the_guess_only_where_it_can_pass(lat, monkeypatch):
     guess = torch.stack([g for _, g, _ in states])
     steps = torch.stack([n for _, _, n in states])
     assert int(broke.sum()) > 10
-    assert torch.equal(guess[broke], steps[broke] % stepping.GUESS_EVERY == 0)
+    assert torch.equal(guess[broke], steps[broke] % loop_only.guess_every == 0)
     calls.clear()
-    monkeypatch.setattr(stepping, "GUESS_EVERY", 1)
-    again = tc.simulate(lat, layers, settings)
+    again = tc.simulate(lat, layers, settings, tuning=Tuning(ahead_steps=0, guess_every=1))
     assert sum(calls) == again.solves
 
 
@@ -263,11 +263,11 @@ def test_an_old_run_directory_resumes_with_cg_under_set_and_its_own_config(tmp_p
     with --set of a key that only says how it runs, and with a config file that has no solve key
     either (both mean CG there), and its trials are then solved by CG, not by today's default
     direct solve; asking for another method is a one-line error naming the key."""
-    from torchcrack import stepping
+    from torchcrack import settings as settings_mod
     from torchcrack.cli import main
     used = []
-    for name, f in list(stepping.LINEAR.items()):
-        monkeypatch.setitem(stepping.LINEAR, name, lambda *a, _f=f, _n=name, **k: (used.append(_n), _f(*a, **k))[1])
+    for name, f in list(settings_mod.LINEAR.items()):
+        monkeypatch.setitem(settings_mod.LINEAR, name, lambda *a, _f=f, _n=name, **k: (used.append(_n), _f(*a, **k))[1])
     text = '[lattice]\nn = 8\nL = 6.0\n[run]\nC_end = 0.05\nimages = false\n'
     (tmp_path / "c.toml").write_text(text)
     out = rundir.run(config.from_dict({"lattice": {"n": 8, "L": 6.0}, "run": {"C_end": 0.05, "images": False}}),

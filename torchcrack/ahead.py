@@ -44,7 +44,7 @@ from . import breaking, energy, relaxation
 from .operator import K2, KAPPA, columns
 from .state import State
 
-H_MIN, H_MAX = 2, 256      # steps per call (H_MAX = 0: the loop never runs ahead, as tests compare)
+H_MIN, H_MAX = 2, 256      # steps per call (the default of Tuning.ahead_steps; 0: the loop never runs ahead)
 START_ENTRIES = 1 << 14    # the first call's h: as many steps as this many entries hold (a cheap miss)
 BLOCK_ENTRIES = 1 << 19    # at most this many entries (h e max(M, 2N)) in one stacked array (4 MB)
 # layers x max(M, 2N) above which nobody runs ahead: there a pass is memory-bound work that running
@@ -60,11 +60,11 @@ MAX_WAIT = 63              # chances let go by after calls that took nothing, at
 SLIP_WIDTH = 1 << 13
 
 
-def slips_ahead(slip_iters: int, width: int) -> bool:
+def slips_ahead(slip_iters: int, width: int, slip_width: int = SLIP_WIDTH) -> bool:
     """Whether a step in which sites slip may run ahead: only with slip_iters = 0 (with more, the loop
-    solves again after the slip, which the chain does not) and on a lattice of at most SLIP_WIDTH =
-    max(M, 2N) entries per layer."""
-    return not slip_iters and width <= SLIP_WIDTH
+    solves again after the slip, which the chain does not) and on a lattice of at most ``slip_width``
+    (SLIP_WIDTH) = max(M, 2N) entries per layer."""
+    return not slip_iters and width <= slip_width
 
 
 @dataclass
@@ -79,18 +79,20 @@ class Horizon:
     h: int = H_MIN
     wait: int = 0         # chances still to let go by
     backoff: int = 0      # the wait set after the last call that took nothing
+    h_max: int = H_MAX    # the most steps of a call (Tuning.ahead_steps)
+    max_width: int = MAX_WIDTH   # layers x max(M, 2N) above which nobody runs ahead (Tuning.ahead_max_width)
 
     @staticmethod
-    def start(entries: int) -> "Horizon":
+    def start(entries: int, h_max: int = H_MAX, max_width: int = MAX_WIDTH) -> "Horizon":
         """The horizon of a run of ``entries`` = B max(M, 2N) entries per step: a first h whose block
         holds at most START_ENTRIES entries (what a first call that misses at once costs), since a
         calm stretch lasts hundreds of steps (the first from C = 0 to the first slip)."""
-        return Horizon(max(H_MIN, min(H_MAX, START_ENTRIES // max(entries, 1))))
+        return Horizon(max(H_MIN, min(h_max, START_ENTRIES // max(entries, 1))), h_max=h_max, max_width=max_width)
 
     def steps(self, layers: int, width: int) -> int:
         """This call's h for ``layers`` layers of ``width`` = max(M, 2N) entries per column; 0: do not
         run ahead (more than MAX_WIDTH entries per step, or a chance let go by)."""
-        if layers * width > MAX_WIDTH:
+        if layers * width > self.max_width:
             return 0
         if self.wait:
             self.wait -= 1
@@ -98,7 +100,7 @@ class Horizon:
         return max(1, min(self.h, BLOCK_ENTRIES // max(layers * width, 1)))
 
     def update(self, h: int, taken: torch.Tensor) -> None:
-        self.h = min(2 * h, H_MAX) if bool((taken == h).all()) else max(H_MIN, h // 2)
+        self.h = min(2 * h, self.h_max) if bool((taken == h).all()) else max(H_MIN, h // 2)
         self.backoff = min(2 * self.backoff + 1, MAX_WAIT) if not bool(taken.any()) else 0
         self.wait = self.backoff
 
@@ -119,20 +121,21 @@ class Ahead:
 
 
 def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth: float,
-              E: torch.Tensor, h: int) -> Ahead:
+              E: torch.Tensor, h: int, slip_width: int = SLIP_WIDTH) -> Ahead:
     """Take up to h calm steps of the layers E (e,) int64 from st, as the loop would.
 
     Args:
         relax: the run's :class:`torchcrack.stepping._Relaxation` (operator, parameters, settings,
             stiffness and shrink load).
         st: the state after an accepted calm step of every layer in E (its guess kept, no
-            candidate, nothing removed; with slip_iters > 0 or wider than SLIP_WIDTH also nothing
+            candidate, nothing removed; with slip_iters > 0 or wider than slip_width also nothing
             slipped), solved directly (``run.solve = "direct"``)
             under the stopping rule "rhs" (the default; under "initial" a guess is kept only with
             a zero residual, and the stepper does not run ahead).
         target: (B,) the next C target of each layer; a step may not reach it (the loop cuts it).
         cap: (B,) largest dt; growth: dt's factor after an accepted step.
         h: steps to try.
+        slip_width: a layer's max(M, 2N) above which a slipping step is not calm (:func:`slips_ahead`).
     Returns:
         :class:`Ahead`.
     """
@@ -199,7 +202,7 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
     r = b - relax.stiff.take(rows).bind(alive.repeat(h, 1))(block(XU), everything)
     calm = fits.reshape(-1).clone()
     calm &= _surely_kept(r, b, s.cg_tol)
-    if relax.any_slip and not slips_ahead(s.slip_iters, max(op.n_triangles, 2 * N)):
+    if relax.any_slip and not slips_ahead(s.slip_iters, max(op.n_triangles, 2 * N), slip_width):
         calm &= torch.from_numpy(slips.reshape(-1) == 0)
     e1 = energy.e1(op.strain(block(Xu)), Cst, lay.mu[rows])                                    # (h e, M)
     calm &= ~breaking.candidates(e1.reshape(h, e, -1), alive).any(-1).reshape(-1)

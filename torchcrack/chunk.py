@@ -79,8 +79,11 @@ def plan(members: list[dict], batch_size: int, workers: int = 1, layout: str = L
     return out
 
 
+# a worker process's memory of its last work, so that a chunk's next segment in the same process
+# skips what it would rebuild: the lattice, its operator, the relaxation a stopped segment handed off
 _cache: dict = {}
 _lattices: dict = {}
+_handoffs: dict = {}
 
 
 def lattice_of(la, seed: int) -> Lattice:
@@ -149,8 +152,14 @@ def advance(cfg, chunk: Chunk, ckpt: dict | None, seconds: float, stop=None,
 
     rec = MemoryRecorder()
     faults.point("segment")
+    # a segment run in the process that ran the chunk's last one takes its relaxation over (the
+    # same arithmetic as the replay a fresh process makes from the checkpoint, without refactoring)
+    handoff = _handoffs.pop(chunk.index, None)
+    _handoffs.clear()                # one chunk's factors at a time (memory stays flat)
     res = simulate(_operator(cfg, chunk.seed), layers, settings, state=state, recorder=rec,
-                   progress=tell, stop=halt)
+                   progress=tell, stop=halt, handoff=handoff)
+    if res.handoff is not None:
+        _handoffs[chunk.index] = res.handoff
     before = ckpt["status"] if ckpt is not None else [None] * len(chunk.members)
     status = [b if b is not None and b.startswith("failed") else s for b, s in zip(before, res.status)]
     return dict(chunk=chunk.index, state=checkpoint.state_dict(res.state), status=status,

@@ -72,7 +72,7 @@ class State:
             unbroken K); the removals after it are the factor's low-rank / downdate history.
         guess: (B,) bool, the next trial tests its extrapolated U before solving (``run.solve =
             "direct"``; CG always does): set where the last accepted trial kept its guess and
-            removed nothing, on the first step and every GUESS_EVERY steps (see stepping), so a
+            removed nothing, on the first step and every Tuning.guess_every steps (torchcrack.settings), so a
             layer that just broke, or whose last test failed (it slips), skips that product with K.
     """
 

@@ -15,7 +15,7 @@ candidate is left. Layers never interact: each CG column stops on its own, and e
 other operation is elementwise per layer.
 
 After a layer's calm step (direct solve, its extrapolated guess kept, no candidate; with
-slip_iters > 0 or on a lattice wider than ``ahead.SLIP_WIDTH`` also nothing slipping) the same
+slip_iters > 0 or on a lattice wider than ``Tuning.ahead_slip_width`` also nothing slipping) the same
 pass takes its next steps up to h at a time, with the same arithmetic (:mod:`torchcrack.ahead`),
 so a pass may advance a layer by many steps.
 """
@@ -31,155 +31,15 @@ from typing import Callable
 import numpy as np
 import torch
 
-from . import ahead, breaking, cg, energy, precond, relaxation, rules, slip, solvers
+from . import ahead, breaking, energy, relaxation, slip
 from .lattice import Lattice
 from .operator import KAPPA, StrainOperator, build, columns, sites
 from .recorder import SERIES_COLUMNS, MemoryRecorder, Recorder, record_removals  # noqa: F401 (re-exported)
+from .settings import (EULER_EXACT_BELOW, FLOAT32_TOL_FLOOR, SETTINGS_RULES, Choices, Failure,  # noqa: F401
+                       Settings, Tuning, auto_exact, failure, run_notes)               # (re-exported)
 from .state import Layers, State
 from .stiffness import Stiffness
 from .warnings import TorchcrackWarning
-
-GUESS_EVERY = 16   # run.solve = "direct": a layer whose guess failed tests it again after this many steps
-EULER_EXACT_BELOW = 0.01  # euler layers with tau < this x dt_max relax with the exact factor (see auto_exact)
-FLOAT32_TOL_FLOOR = 1e-5   # ~100 float32 epsilons: the smallest relative residual float32 CG reliably reaches
-
-
-@dataclass(frozen=True)
-class Settings:
-    """Numerical settings of a run (the ``[run]`` table, less its output keys).
-
-    Attributes:
-        C_end: final shrinking rate, > 0.
-        dt_max: largest step in C, > 0 (paper: 1e-4 ... 1e-3).
-        dt_min: smallest step the bisection goes down to, (0, dt_max].
-        dt_growth: factor dt grows by after an accepted step, >= 1.
-        cg_tol: relative residual tolerance of each solve (paper 1e-6).
-        cg_max_iter: CG iteration cap; a layer that hits it fails.
-        integrator: ``"euler"`` (paper) or ``"exact"``, see :mod:`torchcrack.relaxation`.
-        dtype: ``"float64"`` or ``"float32"``.
-        preconditioner: ``"factor"`` or ``"jacobi"``, see :mod:`torchcrack.precond`.
-        solver: sparse direct backend of ``"factor"``: ``"auto"`` (the best installed),
-            ``"cholmod"``, ``"cholespy"`` or ``"superlu"``, see :mod:`torchcrack.solvers`.
-        refactor_iters: with ``"factor"`` and CG, a layer whose solve took more CG iterations
-            than this gets a fresh factor of its current K (a safeguard: the factor with
-            its low-rank update is exact, one iteration per solve).
-        cg_rule: CG stopping rule, ``"rhs"`` (|r| <= cg_tol |b|, the paper's tolerance) or
-            ``"initial"`` (|r| <= cg_tol |r0|, stricter after a good initial guess).
-        solve: how U is solved for: ``"direct"`` (x = K^-1 b from the factor, where the
-            extrapolated guess does not already meet cg_tol by cg_rule; :func:`torchcrack.cg.direct`),
-            ``"cg"`` (CG preconditioned by the factor or Jacobi) or ``"auto"`` (direct with
-            the factor preconditioner, CG with Jacobi).
-        locate: how a trial with several candidates is retried: ``"bisection"`` (dt/2) or
-            ``"interpolation"`` (dt cut between the first two linearly interpolated
-            crossing times of e1; falls back to halving when that does not single one out).
-        slip_iters: extra (solve U, project W) rounds per step, making U and W consistent
-            at the end of the step (0: the paper's single pass).
-        snapshots: C values (0, C_end] at which snapshots are taken, hit exactly.
-    """
-
-    C_end: float = 10.0
-    dt_max: float = 1e-3
-    dt_min: float = 1e-6
-    dt_growth: float = 2.0
-    cg_tol: float = 1e-6
-    cg_max_iter: int = 5000
-    integrator: str = "euler"
-    dtype: str = "float64"
-    preconditioner: str = "factor"
-    solver: str = "auto"
-    refactor_iters: int = 20
-    cg_rule: str = "rhs"
-    locate: str = "interpolation"
-    slip_iters: int = 0
-    snapshots: tuple[float, ...] = ()
-    solve: str = "auto"
-
-    @property
-    def torch_dtype(self) -> torch.dtype:
-        return {"float64": torch.float64, "float32": torch.float32}[self.dtype]
-
-    def check(self) -> None:
-        """Raise ValueError naming the first setting out of range (the rules of :mod:`torchcrack.rules`)."""
-        rules.check_all(SETTINGS_RULES, self)
-
-    def choices(self) -> "Choices":
-        """Check the settings and look up the algorithms they name, once."""
-        self.check()
-        return Choices(integrator=relaxation.get(self.integrator),
-                       preconditioner=precond.PRECONDITIONERS[self.preconditioner],
-                       cg_rule=cg.RULES[self.cg_rule], locate=LOCATE[self.locate],
-                       linear=LINEAR[self.linear])
-
-    @property
-    def linear(self) -> str:
-        """The solve method in use, ``"direct"`` or ``"cg"`` (``solve`` with ``"auto"`` resolved)."""
-        if self.solve != "auto":
-            return self.solve
-        return "direct" if self.preconditioner == "factor" else "cg"
-
-    def targets(self) -> list[float]:
-        """Sorted C values the stepper must hit: the snapshots and C_end."""
-        return sorted(set(float(s) for s in self.snapshots) | {float(self.C_end)})
-
-
-@dataclass(frozen=True)
-class Choices:
-    """The algorithms a :class:`Settings` names, looked up once (:meth:`Settings.choices`)."""
-
-    integrator: relaxation.Integrator
-    preconditioner: type
-    cg_rule: Callable
-    locate: Callable
-    linear: Callable
-
-
-@dataclass(frozen=True)
-class Failure:
-    """Why a layer stopped: a stable ``code``, the ``message`` and a ``hint`` of what to try.
-
-    ``str(failure)`` is the layer's status string, ``"failed: <message>"`` (members.csv).
-    """
-
-    code: str
-    message: str
-    hint: str
-
-    def __str__(self) -> str:
-        return f"failed: {self.message}"
-
-
-def _failure(settings: Settings, C: float, finite: bool, relres: float) -> Failure:
-    """Why a layer failed at trial C: its state went non-finite, or its CG did not converge."""
-    if not finite:
-        return Failure("non_finite", f"the state is not finite at C = {C:.6g} (NaN or inf in u or w)",
-                       "a damaged checkpoint or an overflow: rerun the layer from its start")
-    return Failure("cg_not_converged", f"CG did not converge in {settings.cg_max_iter} iterations at "
-                   f"C = {C:.6g} (relative residual {relres:.3g})",
-                   "raise run.cg_max_iter, or use run.preconditioner = 'factor' (one iteration per solve)")
-
-
-def auto_exact(settings: Settings, tau: torch.Tensor) -> torch.Tensor:
-    """(B,) bool: layers that relax with the exact factor although the integrator caps dt at tau (euler).
-
-    Euler is capped at dt <= tau; for tau < EULER_EXACT_BELOW x dt_max that cap makes steps
-    tiny (tau = 1e-6: a million steps per unit of C), while the relaxation is then
-    quasi-static to within e^-(dt/tau): at dt = tau Euler's phi is 1 (u = U) and so is the
-    exact phi = 1 - e^-(dt/tau) at any dt >> tau. Those layers take the exact factor and
-    the uncapped dt; per layer, from its own tau (a layer does not see its batch mates)."""
-    if not relaxation.get(settings.integrator).caps_at_tau:
-        return torch.zeros_like(tau, dtype=torch.bool)
-    return (tau > 0) & (tau < EULER_EXACT_BELOW * settings.dt_max)
-
-
-def run_notes(settings: Settings, tau: list[float]) -> dict:
-    """Manifest entries on what the run chose by itself: the solver backend, the solve method, automatic integrators."""
-    exact = auto_exact(settings, torch.tensor(tau, dtype=torch.float64))
-    notes = [] if not bool(exact.any()) else [
-        f"{settings.integrator} integrator: {int(exact.sum())} layer(s) with tau < {EULER_EXACT_BELOW:g} dt_max "
-        "relax with the exact factor at the uncapped dt (quasi-static to within e^-(dt/tau))"]
-    return dict(solver=solvers.resolve(settings.solver) if settings.preconditioner == "factor" else "jacobi",
-                solve=settings.linear, notes=notes)
-
 
 @dataclass(frozen=True)
 class Result:
@@ -193,6 +53,8 @@ class Result:
         wall_seconds: time spent in the loop.
         solves: CG column-solves performed (accepted and rejected trials).
         failures: per failed layer (by index) its :class:`Failure`.
+        handoff: when the call ended by ``stop``, what a call that continues it may reuse
+            (pass it as ``simulate(..., state=result.state, handoff=result.handoff)``); else None.
     """
 
     state: State
@@ -202,6 +64,7 @@ class Result:
     wall_seconds: float
     solves: int
     failures: dict = field(default_factory=dict)
+    handoff: "Handoff | None" = None
 
     @property
     def first_break_C(self) -> np.ndarray:
@@ -215,7 +78,8 @@ class Result:
 def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settings = Settings(), *,
              state: State | None = None, recorder: Recorder | None = None,
              progress: Callable[[State], None] | None = None,
-             stop: Callable[[State], bool] | None = None) -> Result:
+             stop: Callable[[State], bool] | None = None, handoff: "Handoff | None" = None,
+             tuning: Tuning = Tuning()) -> Result:
     """Run B layers from their state (default: undeformed at C = 0) to C_end.
 
     Args:
@@ -226,13 +90,19 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
             Result, with a larger C_end); must match the lattice and B.
         recorder: receives series rows and snapshots; a :class:`MemoryRecorder` if None.
         progress: called with the state after every pass of the loop (a pass takes one trial of
-            every running layer, and up to ``ahead.H_MAX`` steps of a layer that runs ahead in a
+            every running layer, and up to ``tuning.ahead_steps`` steps of a layer that runs ahead in a
             calm stretch, so the layers of a batch do not keep pace in C).
         stop: called with the state before every pass; True ends the call there (layers
             not finished then have status ``"incomplete"``). Continuing from the returned
             state with the same settings gives the run that never stopped, bit for bit:
             the state carries the removal order (``broke_step``) and the factors' last
             refactor (``factor_base``), replayed on entry (a checkpoint).
+        handoff: the ``handoff`` of the Result whose ``state`` this call continues: its
+            relaxation (factors, shrink load) is taken over instead of replayed from the
+            state's removal history (the same arithmetic, without refactoring every layer).
+            Ignored unless it matches this call's operator, layers, settings and state.
+        tuning: the loop's internal limits (:class:`~torchcrack.settings.Tuning`); they change
+            the run's speed, never its result.
     Returns:
         :class:`Result`. A layer whose CG fails to converge stops with status
         ``"failed: ..."`` (``"failed: (before this call)"`` for a state that had failed
@@ -241,7 +111,10 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
     choice = settings.choices()
     asked = settings
     dtype = settings.torch_dtype
-    op = lattice if isinstance(lattice, StrainOperator) else build(lattice, dtype)
+    if handoff is not None and handoff.lattice is lattice and handoff.settings == settings:
+        op = handoff.op           # the operator its relaxation was made for (checked in _continued)
+    else:
+        op = lattice if isinstance(lattice, StrainOperator) else build(lattice, dtype)
     layers = Layers.of(layers.mu, layers.tau, layers.Cs, dtype=dtype)
     B, N, M = layers.batch, op.n_unknowns // 2, op.n_triangles
     snap_set = {float(s) for s in settings.snapshots}
@@ -276,7 +149,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
     st = st.set(dt=torch.minimum(st.dt, cap), next_target=done.sum(-1))
     mem = MemoryRecorder() if recorder is None else None
     rec = recorder if recorder is not None else mem
-    relax = _continued(op, layers, settings, state)
+    relax = _continued(handoff, op, layers, settings, state)
     if relax is None:
         relax = _Relaxation(op, layers, settings, st.alive, choice, exact, broke_step=st.broke_step,
                             factor_base=st.factor_base)
@@ -287,9 +160,9 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
     refreshes_seen = -1             # relax.precond.refreshes when factor_base was last compared
     # calm steps several at a time (torchcrack.ahead: the same arithmetic), after a direct solve's calm step
     width = max(M, 2 * N)
-    runs_ahead = ahead.H_MAX > 0 and settings.linear == "direct" and settings.cg_rule == "rhs" \
-        and width <= ahead.MAX_WIDTH
-    horizon = ahead.Horizon.start(B * width) if runs_ahead else None
+    runs_ahead = tuning.ahead_steps > 0 and settings.linear == "direct" and settings.cg_rule == "rhs" \
+        and width <= tuning.ahead_max_width
+    horizon = ahead.Horizon.start(B * width, tuning.ahead_steps, tuning.ahead_max_width) if runs_ahead else None
     t0 = time.perf_counter()
 
     while True:
@@ -352,7 +225,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
             first_break=torch.where(remove & torch.isnan(st.first_break), C_try, st.first_break),
             failed=st.failed, broke_step=broke_step, factor_base=st.factor_base,
             # a removal changes K: the guess extrapolated over it cannot pass
-            guess=(tr.kept & ~remove) | (st.steps == 0) | ((st.steps + 1) % GUESS_EVERY == 0))
+            guess=(tr.kept & ~remove) | (st.steps == 0) | ((st.steps + 1) % tuning.guess_every == 0))
         rejected_before = st.rejected
         any_reject = bool(reject.any())
         retry = choice.locate(st.e1, e1, cand, dt_try, dt_min) if any_reject else None
@@ -364,7 +237,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         if bool(failed_now.any()):
             st = st.set(failed=st.failed | failed_now)
             for b in torch.nonzero(failed_now).flatten().tolist():
-                failures[b] = _failure(settings, float(C_try[b]), bool(finite[b]), float(tr.relres[b]))
+                failures[b] = failure(settings, float(C_try[b]), bool(finite[b]), float(tr.relres[b]))
         if all_accept or accept.any():
             energy_now = energy.total(op, e1, alive_new, tr.u, tr.w)
             if all_accept:       # every row: no gathers (the tensors are new this pass, never changed in place)
@@ -394,12 +267,13 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         calm = accept & tr.kept if horizon is not None else None
         if calm is not None and bool(calm.any()):      # a layer kept its guess: the rest of the test
             calm &= (n_cand == 0) & ~st.failed & torch.isfinite(targets[st.next_target])
-            if relax.any_slip and not ahead.slips_ahead(settings.slip_iters, width):
+            if relax.any_slip and not ahead.slips_ahead(settings.slip_iters, width, tuning.ahead_slip_width):
                 calm &= ~tr.slipping.any(-1)
             E = torch.nonzero(calm).flatten()
             h = horizon.steps(len(E), width) if E.numel() else 0
             if h:
-                got = ahead.run_ahead(relax, st, targets[st.next_target], cap, settings.dt_growth, E, h)
+                got = ahead.run_ahead(relax, st, targets[st.next_target], cap, settings.dt_growth, E, h,
+                                      tuning.ahead_slip_width)
                 horizon.update(h, got.taken)
                 if got.rows is not None:
                     st = got.state
@@ -408,19 +282,27 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         if progress is not None:
             progress(st)
 
-    _last.clear()
-    if stopped:          # likely continued next (the next segment of a chunk): keep what a replay would rebuild
-        _last.update(op=op, layers=layers, settings=asked, state=st, relax=relax)
+    # likely continued next (the next segment of a chunk): hand over what a replay would rebuild
+    handed = Handoff(lattice=lattice, op=op, layers=layers, settings=asked, state=st, relax=relax) if stopped else None
     finished = ~torch.isfinite(targets[st.next_target])
     status = [str(failures[b]) if b in failures else
               "failed: (before this call)" if bool(st.failed[b]) else
               "complete" if bool(finished[b]) else "incomplete" for b in range(B)]
     return Result(state=st, status=status, series=mem.series() if mem else None,
                   snapshots=mem.snapshots() if mem else None,
-                  wall_seconds=time.perf_counter() - t0, solves=solves, failures=failures)
+                  wall_seconds=time.perf_counter() - t0, solves=solves, failures=failures, handoff=handed)
 
 
-_last: dict = {}     # the relaxation of the last call that ended by ``stop``, with its operands
+@dataclass(frozen=True)
+class Handoff:
+    """The relaxation of a call that ended by ``stop``, with the operands it was made for."""
+
+    lattice: Lattice | StrainOperator      # as the call was given it
+    op: StrainOperator
+    layers: Layers
+    settings: Settings
+    state: State
+    relax: "_Relaxation"
 
 
 def _same(a: State, b: State) -> bool:
@@ -433,65 +315,20 @@ def _same(a: State, b: State) -> bool:
     return True
 
 
-def _continued(op, layers: Layers, settings: Settings, state: State | None):
-    """The relaxation the last stopped call left, if ``state`` continues that very call.
+def _continued(handoff: Handoff | None, op, layers: Layers, settings: Settings, state: State | None):
+    """The relaxation ``handoff`` carries, if ``state`` continues that very call.
 
     Reusing it is the same arithmetic as replaying the removal history (what a fresh
     process does from a checkpoint), without refactoring every layer again: at n = 100 the
     replay costs about a second per layer late in a run."""
-    last = dict(_last)
-    _last.clear()            # matched or not, it is not kept alive through this call
-    if state is None or not last or last["op"] is not op or last["settings"] != settings:
+    if state is None or handoff is None or handoff.op is not op or handoff.settings != settings:
         return None
-    old = last["layers"]
+    old = handoff.layers
     if not all(torch.equal(getattr(old, k), getattr(layers, k)) for k in ("mu", "tau", "Cs")):
         return None
-    if not _same(last["state"], state):
+    if not _same(handoff.state, state):
         return None
-    return last["relax"]
-
-
-def _halve(e1_old, e1_new, cand, dt_try, dt_min) -> torch.Tensor:
-    """Retry dt of ``locate = "bisection"``: dt/2, not below dt_min. (B,)."""
-    return torch.maximum(dt_try / 2, dt_min)
-
-
-def _interpolate(e1_old: torch.Tensor, e1_new: torch.Tensor, cand: torch.Tensor,
-                 dt_try: torch.Tensor, dt_min: torch.Tensor) -> torch.Tensor:
-    """Retry dt of ``locate = "interpolation"``: between the first two crossing times of e1.
-
-    e1 is taken linear over the step; each candidate crosses the threshold at the fraction
-    frac = (threshold - e1_old) / (e1_new - e1_old) of dt_try. The retry is the midpoint of
-    the two smallest fractions (at most 0.9 dt_try, at least dt_min), or dt/2 when they do
-    not single one candidate out. e1, cand (B, M); the rest (B,).
-    """
-    half = _halve(e1_old, e1_new, cand, dt_try, dt_min)
-    rise = e1_new - e1_old
-    frac = torch.where(cand & (rise > 0), (breaking.THRESHOLD - e1_old) / torch.where(rise > 0, rise, 1.0),
-                       torch.full_like(e1_new, math.inf)).clamp(min=0.0)
-    two = torch.topk(frac, k=min(2, frac.shape[-1]), dim=-1, largest=False).values
-    if two.shape[-1] < 2:
-        return half
-    mid = 0.5 * (two[:, 0] + two[:, 1])
-    good = torch.isfinite(mid) & (two[:, 1] > two[:, 0])
-    cut = torch.clamp(mid * dt_try, max=0.9 * dt_try)
-    return torch.where(good, torch.maximum(cut, dt_min), half)
-
-
-# name -> retry rule of a trial with several candidates (the run.locate setting)
-LOCATE = {"bisection": _halve, "interpolation": _interpolate}
-
-# name -> the linear solve of a trial (the run.solve setting; "auto" resolved by Settings.linear)
-LINEAR = {"direct": cg.direct, "cg": cg.solve}
-SOLVE_RULE = rules.one_of("solve", ("auto", *LINEAR))
-DIRECT_RULE = rules.Rule("solve", lambda v, s: v != "direct" or s.preconditioner == "factor",
-                         '"direct" only with preconditioner = "factor" (Jacobi is no inverse to solve with)')
-
-# the [run] settings' rules, in the order Settings.check applies them
-SETTINGS_RULES = (rules.C_END, rules.DT_MAX, rules.DT_MIN, rules.DT_GROWTH, rules.CG_TOL, rules.CG_MAX_ITER,
-                  rules.REFACTOR_ITERS, rules.SLIP_ITERS, rules.SNAPSHOTS, relaxation.RULE, rules.DTYPE,
-                  precond.RULE, cg.RULE, rules.one_of("locate", LOCATE), solvers.RULE, solvers.INSTALLED_RULE,
-                  SOLVE_RULE, DIRECT_RULE)
+    return handoff.relax
 
 
 @dataclass(frozen=True)
