@@ -22,6 +22,7 @@ from . import checkpoint, faults
 from .lattice import Lattice, make_lattice
 from .operator import StrainOperator, build
 from .state import Layers
+from .settings import Status
 from .stepping import MemoryRecorder, simulate
 
 
@@ -161,9 +162,10 @@ def advance(cfg, chunk: Chunk, ckpt: dict | None, seconds: float, stop=None,
     if res.handoff is not None:
         _handoffs[chunk.index] = res.handoff
     before = ckpt["status"] if ckpt is not None else [None] * len(chunk.members)
-    status = [b if b is not None and b.startswith("failed") else s for b, s in zip(before, res.status)]
+    # a layer failed in an earlier segment keeps that segment's reason (files hold plain strings)
+    status = [b if b is not None and Status.parse(b).failed else str(s) for b, s in zip(before, res.status)]
     return dict(chunk=chunk.index, state=checkpoint.state_dict(res.state), status=status,
-                done=all(s != "incomplete" for s in status),
+                done=all(Status.parse(s).kind != Status.INCOMPLETE for s in status),
                 segment=(ckpt["segment"] + 1) if ckpt is not None else 1,
                 rows=rec.arrivals(), snapshots=[(int(m), d) for m, d in rec.snapshot_list()],
                 removals=rec.removal_table(),

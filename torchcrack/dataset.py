@@ -48,6 +48,12 @@ FIELDS = {
     "slipping": ("site", "1 where the bottom element slips, interpolated linearly (0..1)"),
     "slip": ("site", "|w|, the distance the bottom element has slipped"),
 }
+# field name -> its image of one snapshot, from the triangles' or the sites' values
+_FIELD_IMAGE = {
+    "e1": lambda pm, data: raster.triangle_field(pm, data["e1"]),
+    "slipping": lambda pm, data: raster.site_field(pm, np.asarray(data["slipping"], np.float64)),
+    "slip": lambda pm, data: raster.site_field(pm, np.linalg.norm(np.asarray(data["w"]), axis=-1)),
+}
 # the [dataset] keys' rules, by argument name in Writer and by TOML key in config.validate
 RULES = (rules.RESOLUTION,
          rules.Rule("fields", lambda v, _: v in FIELDS, f"names from {tuple(FIELDS)}", each=True),
@@ -97,17 +103,10 @@ def field_images(pm: raster.PixelMap, names, data: dict) -> np.ndarray:
     """(F, R, R) float32 images of the named fields of one snapshot, 0 on crack pixels (broken
     triangles) and outside: every pixel finite (a non-finite value, which only a failed layer can
     leave, is written 0), e1 in [0, 1/2), slipping in [0, 1], slip >= 0."""
-    out = []
-    for name in names:
-        if name == "e1":
-            out.append(raster.triangle_field(pm, data["e1"]))
-        elif name == "slipping":
-            out.append(raster.site_field(pm, np.asarray(data["slipping"], np.float64)))
-        elif name == "slip":
-            out.append(raster.site_field(pm, np.linalg.norm(np.asarray(data["w"]), axis=-1)))
-        else:
-            raise ValueError(f"unknown field {name!r}; known: {tuple(FIELDS)}")
-    img = np.stack(out).astype(np.float32)
+    unknown = [n for n in names if n not in _FIELD_IMAGE]
+    if unknown:
+        raise ValueError(f"unknown field {unknown[0]!r}; known: {tuple(FIELDS)}")
+    img = np.stack([_FIELD_IMAGE[name](pm, data) for name in names]).astype(np.float32)
     if len(img):
         img[:, raster.mask(pm, data["broken"]) > 0] = 0.0
     return np.nan_to_num(img, nan=0.0, posinf=0.0, neginf=0.0)

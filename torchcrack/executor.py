@@ -417,8 +417,12 @@ def auto_workers(layers: int, sites: int, C_end: float, cores: int | None = None
 def make(kind: str, workers: int = 1, scheduler: str = "") -> Executor:
     """The executor ``[run] executor`` names. (``[run] threads`` is set by each task,
     :func:`torchcrack.chunk.advance`, in whatever process it runs.)"""
-    if kind == "dask":
-        return Dask(scheduler, workers)
-    if kind != "local":
+    if kind not in _MAKE:
         raise ValueError(f"run.executor must be one of {EXECUTORS}, got {kind!r}")
-    return InProcess() if workers <= 1 else Pool(workers)
+    return _MAKE[kind](workers, scheduler)
+
+
+# [run] executor -> its executor, from (workers, scheduler); and whether it runs on a cluster of its own
+_MAKE = {"local": lambda workers, scheduler: InProcess() if workers <= 1 else Pool(workers),
+         "dask": lambda workers, scheduler: Dask(scheduler, workers)}
+CLUSTERED = {"local": False, "dask": True}

@@ -77,11 +77,12 @@ class JacobiPreconditioner:
 def FactorPreconditioner(op: StrainOperator, mu: torch.Tensor, max_rank: int = 32, solver: str = "auto"):
     """The ``"factor"`` preconditioner on backend ``solver`` (``"auto"``: the best installed).
 
-    Returns a :class:`Downdated` (cholmod) or :class:`Woodbury` (cholespy, superlu); both
-    have ``refresh``, ``broke``, ``__call__(R, cols)`` and ``solver`` (the backend's name)."""
+    Returns a :class:`Downdated` where the backend's factor downdates in place (``can_downdate``:
+    CHOLMOD), else a :class:`Woodbury` (cholespy, superlu); both have ``refresh``, ``broke``,
+    ``__call__(R, cols)`` and ``solver`` (the backend's name)."""
     name = solvers.resolve(solver)
-    if name == "cholmod":
-        return Downdated(op, mu)
+    if solvers.FACTOR[name].can_downdate:
+        return Downdated(op, mu, solver=name)
     return Woodbury(op, mu, max_rank=max_rank, solver=name)
 
 

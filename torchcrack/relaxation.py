@@ -39,6 +39,7 @@ INTEGRATORS = {
     "exact": Integrator("exact", lambda dt, tau: -torch.expm1(-dt / tau), caps_at_tau=False),
 }
 RULE = rules.one_of("integrator", INTEGRATORS)
+EXACT = INTEGRATORS["exact"]     # the integrator of layers that auto_exact picks, whatever the setting
 
 
 def get(integrator: str | Integrator) -> Integrator:

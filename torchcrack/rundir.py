@@ -48,6 +48,7 @@ import torch
 from . import (__version__, atomic, budget, checkpoint, chunk as chunk_mod, config as config_mod, dataset,
                executor as executor_mod, faults, runfiles, runlock)
 from .chunk import Chunk
+from .settings import Status
 
 # keys that say how a run is executed, not what it computes: they may change on resume
 HOW_KEYS = {"run.executor", "run.scheduler", "run.threads", "run.checkpoint_seconds", "run.name"}
@@ -278,7 +279,7 @@ def resolved(cfg: config_mod.Config) -> config_mod.Config:
     sites = chunk_mod.lattice_of(cfg.lattice, members[0]["seed"]).n_sites
     workers = cfg.run.workers
     if not workers:
-        cores = executor_mod.cluster_cores(cfg.run.scheduler) if cfg.run.executor == "dask" and cfg.run.scheduler else None
+        cores = executor_mod.cluster_cores(cfg.run.scheduler) if executor_mod.CLUSTERED[cfg.run.executor] and cfg.run.scheduler else None
         workers = executor_mod.auto_workers(len(members), sites, cfg.run.C_end, cores)
     batch = cfg.run.batch_size or chunk_mod.auto_batch(sites)
     return dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, workers=workers, batch_size=batch))
@@ -405,7 +406,7 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
            progress: Callable[[dict], None] | None) -> Path:
     """Run (or continue) every chunk of ``cfg`` in ``out``; the one writer of the directory."""
     members, asked = cfg.members(), cfg
-    if cfg.run.preconditioner == "factor" and manifest.data.get("solver"):
+    if cfg.run.factored and manifest.data.get("solver"):
         # tasks run with the backend this run resolved: a worker with another "best installed"
         # one fails loudly (not installed) instead of computing other numbers
         cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, solver=manifest.data["solver"]))
@@ -513,7 +514,7 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
         lock.check()                    # the finishing writes below are this writer's only
         runfiles.merge_series([runfiles.series_part(out, c.index) for c in chunks if runfiles.series_part(out, c.index).exists()],
                       out / "series.csv")
-        failed = sorted(m for m, r in results.items() if r["status"] != "complete")
+        failed = sorted(m for m, r in results.items() if not Status.parse(r["status"]).complete)
         for c in chunks:                 # the checkpoints, their .prev and any set aside (the manifest notes why)
             ck = runfiles.checkpoint_path(out, c.index)
             for p in (ck, checkpoint.previous_of(ck)):

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import runlock
+from .settings import Status
 
 
 @dataclass(frozen=True)
@@ -60,9 +61,10 @@ def read(run_dir: str | Path, stale_after: float | None = None) -> RunStatus:
         try:
             with open(run_dir / "members.csv", newline="") as f:
                 for r in csv.DictReader(f):
-                    if r["status"] != "pending":
+                    status = Status.parse(r["status"])
+                    if status.kind != Status.PENDING:
                         done_layers += 1
-                    if r["status"].startswith("failed"):
+                    if status.failed:
                         failed.append((int(r["member"]), r["status"]))
         except (KeyError, ValueError, TypeError, AttributeError, UnicodeDecodeError, csv.Error) as e:
             raise ValueError(f"its members.csv is not a run's ({type(e).__name__}: {e})") from None

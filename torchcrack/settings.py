@@ -80,17 +80,23 @@ class Settings:
     def choices(self) -> "Choices":
         """Check the settings and look up the algorithms they name, once."""
         self.check()
+        direct = self.linear == "direct"
         return Choices(integrator=relaxation.get(self.integrator),
                        preconditioner=precond.PRECONDITIONERS[self.preconditioner],
                        cg_rule=cg.RULES[self.cg_rule], locate=LOCATE[self.locate],
-                       linear=LINEAR[self.linear])
+                       linear=LINEAR[self.linear], direct=direct, guess_decides=direct and self.cg_rule == "rhs")
+
+    @property
+    def factored(self) -> bool:
+        """Whether the run factors K (``preconditioner = "factor"``; else Jacobi)."""
+        return self.preconditioner == "factor"
 
     @property
     def linear(self) -> str:
         """The solve method in use, ``"direct"`` or ``"cg"`` (``solve`` with ``"auto"`` resolved)."""
         if self.solve != "auto":
             return self.solve
-        return "direct" if self.preconditioner == "factor" else "cg"
+        return "direct" if self.factored else "cg"
 
     def targets(self) -> list[float]:
         """Sorted C values the stepper must hit: the snapshots and C_end."""
@@ -106,6 +112,9 @@ class Choices:
     cg_rule: Callable
     locate: Callable
     linear: Callable
+    direct: bool         # U = K^-1 b from the factor (cg.direct), else CG iterations (cg.solve)
+    guess_decides: bool  # a direct solve under the "rhs" rule: a calm step's guess test alone decides it,
+                         # so calm steps may run ahead (torchcrack.ahead)
 
 
 @dataclass(frozen=True)
@@ -121,6 +130,44 @@ class Failure:
 
     def __str__(self) -> str:
         return f"failed: {self.message}"
+
+
+class Status(str):
+    """A layer's status, typed: ``"complete"``, ``"incomplete"`` or ``"failed: <message>"`` (and in
+    members.csv ``"pending"``: not run yet).
+
+    It is the string members.csv and the checkpoints hold (``str(status)`` gives a plain one), with
+    its kind and, for a failed layer, its :class:`Failure` (None when only the text is known, as
+    for a status read back from a file: :meth:`parse`)."""
+
+    COMPLETE, INCOMPLETE, FAILED, PENDING = "complete", "incomplete", "failed", "pending"
+    kind: str
+    failure: "Failure | None"
+
+    def __new__(cls, kind: str, failure: "Failure | None" = None, text: str | None = None):
+        if kind not in (cls.COMPLETE, cls.INCOMPLETE, cls.FAILED, cls.PENDING):
+            raise ValueError(f"unknown layer status {kind!r}")
+        self = super().__new__(cls, text if text is not None else str(failure) if failure is not None else kind)
+        self.kind, self.failure = kind, failure
+        return self
+
+    @classmethod
+    def parse(cls, text: str) -> "Status":
+        """The status a file holds (``"failed: ..."`` keeps its text, without a Failure)."""
+        if text.startswith(cls.FAILED):
+            return cls(cls.FAILED, text=text)
+        return cls(text)
+
+    @property
+    def failed(self) -> bool:
+        return self.kind == self.FAILED
+
+    @property
+    def complete(self) -> bool:
+        return self.kind == self.COMPLETE
+
+    def __reduce__(self):           # pickled (pool workers, checkpoints) as the plain string it reads as
+        return (str, (str(self),))
 
 
 def failure(settings: Settings, C: float, finite: bool, relres: float) -> Failure:
@@ -152,7 +199,7 @@ def run_notes(settings: Settings, tau: list[float]) -> dict:
     notes = [] if not bool(exact.any()) else [
         f"{settings.integrator} integrator: {int(exact.sum())} layer(s) with tau < {EULER_EXACT_BELOW:g} dt_max "
         "relax with the exact factor at the uncapped dt (quasi-static to within e^-(dt/tau))"]
-    return dict(solver=solvers.resolve(settings.solver) if settings.preconditioner == "factor" else "jacobi",
+    return dict(solver=solvers.resolve(settings.solver) if settings.factored else "jacobi",
                 solve=settings.linear, notes=notes)
 
 

@@ -64,6 +64,8 @@ INSTALLED_RULE = rules.Rule(
 class SuperLU:
     """LU of K (scipy ``splu``, symmetric mode, minimum degree on K + K^T)."""
 
+    can_downdate = False     # factors K - C C^T in place (else: a low-rank correction, precond.Woodbury)
+
     def __init__(self, K: sp.csr_matrix):
         self.lu = splu(K.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options=dict(SymmetricMode=True))
@@ -75,6 +77,8 @@ class SuperLU:
 
 class Cholespy:
     """Cholesky factor of K from cholespy (CHOLMOD inside, its own ordering)."""
+
+    can_downdate = False     # factors K - C C^T in place (else: a low-rank correction, precond.Woodbury)
 
     def __init__(self, K: sp.csr_matrix):
         import cholespy
@@ -97,6 +101,8 @@ class Cholmod:
     Simplicial, not supernodal: on this mesh (n = 100) its solve is about 2x faster and a
     downdate works on it directly (a supernodal factor is converted first), docs/performance.md.
     """
+
+    can_downdate = True     # factors K - C C^T in place (else: a low-rank correction, precond.Woodbury)
 
     def __init__(self, K: sp.csr_matrix | None = None, *, factor=None):
         if factor is None:

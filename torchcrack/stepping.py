@@ -36,7 +36,7 @@ from .lattice import Lattice
 from .operator import KAPPA, StrainOperator, build, columns, sites
 from .recorder import SERIES_COLUMNS, MemoryRecorder, Recorder, record_removals  # noqa: F401 (re-exported)
 from .settings import (EULER_EXACT_BELOW, FLOAT32_TOL_FLOOR, SETTINGS_RULES, Choices, Failure,  # noqa: F401
-                       Settings, Tuning, auto_exact, failure, run_notes)               # (re-exported)
+                       Settings, Status, Tuning, auto_exact, failure, run_notes)               # (re-exported)
 from .state import Layers, State
 from .stiffness import Stiffness
 from .warnings import TorchcrackWarning
@@ -47,7 +47,8 @@ class Result:
 
     Attributes:
         state: final :class:`State`.
-        status: per layer ``"complete"`` or ``"failed: <reason>"`` (``str`` of its :class:`Failure`).
+        status: per layer its :class:`~torchcrack.settings.Status`: a string, ``"complete"``,
+            ``"incomplete"`` or ``"failed: <reason>"`` (``str`` of its :class:`Failure`), typed.
         series: per accepted step (see SERIES_COLUMNS), or None when a custom recorder was given.
         snapshots: per member, stacked snapshot fields, or None with a custom recorder.
         wall_seconds: time spent in the loop.
@@ -58,7 +59,7 @@ class Result:
     """
 
     state: State
-    status: list[str]
+    status: list[Status]
     series: dict | None
     snapshots: dict | None
     wall_seconds: float
@@ -123,7 +124,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
     # which targets are snapshots, by index: in float32 C_try is the rounded target
     is_snap = torch.tensor([c in snap_set for c in target_C])
     exact = auto_exact(settings, layers.tau)
-    cap = torch.where(exact, relaxation.dt_cap(settings.dt_max, layers.tau, "exact"),
+    cap = torch.where(exact, relaxation.dt_cap(settings.dt_max, layers.tau, relaxation.EXACT),
                       relaxation.dt_cap(settings.dt_max, layers.tau, choice.integrator))
     if bool(exact.any()):
         warnings.warn(f"{settings.integrator} integrator: tau < {EULER_EXACT_BELOW:g} dt_max for "
@@ -133,7 +134,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         warnings.warn(f"euler integrator: dt capped at tau for layers with tau < dt_max = "
                       f"{settings.dt_max:g} (explicit relaxation is unstable for dt > 2 tau); "
                       "use run.integrator = 'exact' to step further", TorchcrackWarning, stacklevel=2)
-    if settings.dtype == "float32" and settings.cg_tol < FLOAT32_TOL_FLOOR:
+    if dtype == torch.float32 and settings.cg_tol < FLOAT32_TOL_FLOOR:
         warnings.warn(f"cg_tol = {settings.cg_tol:g} is below what float32 residuals can reach; "
                       f"using {FLOAT32_TOL_FLOOR:g} (use dtype = 'float64' for tighter solves)",
                       TorchcrackWarning, stacklevel=2)
@@ -160,8 +161,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
     refreshes_seen = -1             # relax.precond.refreshes when factor_base was last compared
     # calm steps several at a time (torchcrack.ahead: the same arithmetic), after a direct solve's calm step
     width = max(M, 2 * N)
-    runs_ahead = tuning.ahead_steps > 0 and settings.linear == "direct" and settings.cg_rule == "rhs" \
-        and width <= tuning.ahead_max_width
+    runs_ahead = tuning.ahead_steps > 0 and choice.guess_decides and width <= tuning.ahead_max_width
     horizon = ahead.Horizon.start(B * width, tuning.ahead_steps, tuning.ahead_max_width) if runs_ahead else None
     t0 = time.perf_counter()
 
@@ -285,9 +285,9 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
     # likely continued next (the next segment of a chunk): hand over what a replay would rebuild
     handed = Handoff(lattice=lattice, op=op, layers=layers, settings=asked, state=st, relax=relax) if stopped else None
     finished = ~torch.isfinite(targets[st.next_target])
-    status = [str(failures[b]) if b in failures else
-              "failed: (before this call)" if bool(st.failed[b]) else
-              "complete" if bool(finished[b]) else "incomplete" for b in range(B)]
+    status = [Status(Status.FAILED, failures[b]) if b in failures else
+              Status(Status.FAILED, text="failed: (before this call)") if bool(st.failed[b]) else
+              Status(Status.COMPLETE) if bool(finished[b]) else Status(Status.INCOMPLETE) for b in range(B)]
     return Result(state=st, status=status, series=mem.series() if mem else None,
                   snapshots=mem.snapshots() if mem else None,
                   wall_seconds=time.perf_counter() - t0, solves=solves, failures=failures, handoff=handed)
@@ -429,7 +429,7 @@ class _Relaxation:
                 W, slipping = torch.where(again[:, None, None], W2, W), slipping | (slip2 & again[:, None])
         phi = relaxation.factor(dt, self.layers.tau, self.choice.integrator)
         if self.exact is not None:
-            phi = torch.where(self.exact, relaxation.factor(dt, self.layers.tau, "exact"), phi)
+            phi = torch.where(self.exact, relaxation.factor(dt, self.layers.tau, relaxation.EXACT), phi)
         u = relaxation.relax(st.u, U, phi)
         w = relaxation.relax(st.w, W, phi) if self.any_slip else st.w
         return _Trial(U=U, u=u, W=W, w=w, slipping=slipping, iterations=iters, converged=conv,
@@ -454,7 +454,7 @@ class _Relaxation:
             m = victim[rows]
             self._unload(rows, m)
             self.precond.broke(rows, m, alive)
-        if self.settings.linear != "cg":      # a direct solve counts no iterations to judge by
+        if self.choice.direct:      # a direct solve counts no iterations to judge by
             return
         stale = accept & (iterations > self.settings.refactor_iters)
         if stale.any():
