@@ -3,8 +3,8 @@ the CPU those calls cost, for B layers of the Fig. 7 scene (default settings, no
 
     OMP_NUM_THREADS=1 python benchmarks/ahead_share.py [N] [C_END] [B]      # defaults 100 10 1
 
-SLIP_WIDTH=<entries> in the environment overrides ``torchcrack.ahead.SLIP_WIDTH`` (e.g. 65536: the
-slipping steps of an n = 100 layer run ahead too, as they did before that gate).
+SLIP_WIDTH=<entries> in the environment sets ``Tuning.ahead_slip_width`` (default ``ahead.SLIP_WIDTH``;
+e.g. 65536: the slipping steps of an n = 100 layer run ahead too, as they did before that gate).
 
 Results: docs/performance.md, "Calm steps taken ahead" (whole runs).
 """
@@ -13,6 +13,7 @@ import math, os, sys, time, warnings
 import torch
 
 import torchcrack as tc
+from torchcrack.settings import Tuning
 from torchcrack import ahead
 
 torch.set_num_threads(1)
@@ -33,11 +34,10 @@ def counted(*a, **k):
 
 
 ahead.run_ahead = counted
-if "SLIP_WIDTH" in os.environ:
-    ahead.SLIP_WIDTH = int(os.environ["SLIP_WIDTH"])
+tuning = Tuning(ahead_slip_width=int(os.environ.get("SLIP_WIDTH", ahead.SLIP_WIDTH)))
 lat = tc.make_lattice("random", n, 10 * math.sqrt(2), 0.5, 0)
 t = time.process_time()
-r = tc.simulate(lat, tc.Layers.of(1.0, 0.01, [0.5] * B), tc.Settings(C_end=C_end))
+r = tc.simulate(lat, tc.Layers.of(1.0, 0.01, [0.5] * B), tc.Settings(C_end=C_end), tuning=tuning)
 cpu = time.process_time() - t
 steps = int(r.state.steps.sum())
 print(f"n = {n}, B = {B}, to C = {C_end:g}: {count['taken']} of {steps} accepted steps taken ahead in "

@@ -1,6 +1,6 @@
 """A CHOLMOD solve (n = 100, mu = 1) with one factor solved again and again, against k distinct
 factors solved round robin (k = 2 ... 16): what a batch of layers with their own downdated factors
-pays per solve. Needs scikit-sparse. Results: docs/performance.md, "Speed".
+pays per solve. Needs scikit-sparse. Results: docs/performance.md, "Batch size and the cache".
 
     OMP_NUM_THREADS=1 python benchmarks/factor_cache.py
 """

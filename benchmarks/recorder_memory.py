@@ -1,7 +1,7 @@
 """Peak RSS and CPU of one in-memory ``simulate`` (n = 100, Fig. 7 scene, Cs 0.4, 0.48, ...) with the
 default MemoryRecorder or with a recorder that keeps nothing (its own peak is the loop's working set).
 Linux (reads /proc/self/status).
-Results: docs/performance.md, "Batch size and the cache" (memory of an in-memory simulate).
+Results: docs/performance.md, "Memory of an in-memory simulate".
 
     OMP_NUM_THREADS=1 python benchmarks/recorder_memory.py B C_END default|null
 """

@@ -6,7 +6,7 @@ The window is :func:`torchcrack.bench.speed.window` from the bench's cracking st
 layers, STEPS accepted steps per layer). A ``TorchFunctionMode`` counts every torch function, method
 and operator call made from torchcrack's code: the fixed cost per pass of the loop (a trial of every
 layer) that does not shrink with the lattice. Prints calls per pass by file, then the LINES busiest lines.
-Results: docs/performance.md, "The Fig. 7 target side by side with the code the issue was filed against".
+Results: docs/performance.md, "The whole Fig. 7 scene to C = 10".
 """
 import collections
 import sys

@@ -18,7 +18,7 @@ import warnings
 
 import torch
 
-from torchcrack import operator, precond, stepping
+from torchcrack import locate, operator, precond, stepping
 from trial_window import cracking, window
 
 clock = time.process_time
@@ -47,9 +47,9 @@ def main(argv: list[str]) -> None:
                              (stepping.breaking, "strongest", "strongest"), (stepping.relaxation, "relax", "relax"),
                              (operator.StrainOperator, "strain", "strain product"),
                              (stepping._Relaxation, "trial", "trial (all)"), (stepping._Relaxation, "update", "update (all)"),
-                             (stepping, "_interpolate", "retry dt"), (stepping.MemoryRecorder, "rows", "rec.rows")]:
+                             (locate, "interpolate", "retry dt"), (stepping.MemoryRecorder, "rows", "rec.rows")]:
         wrap(owner, name, key)
-    stepping.LOCATE["interpolation"] = stepping._interpolate      # the dict holds the function itself
+    locate.LOCATE["interpolation"] = locate.interpolate      # the dict holds the function itself
     op, crack, p = cracking(n, steps)
     for B in Bs:
         acc.clear()

@@ -1,5 +1,5 @@
-"""The cracking window that the trial benchmarks share (imported by ``trial_split.py``, ``torch_calls.py``,
-``cold_calls.py``; not a script of its own).
+"""The cracking window that the trial benchmarks share (imported by ``trial_split.py`` and ``torch_calls.py``;
+not a script of its own).
 
 One layer of the Fig. 7 scene at n is taken to the pass before its first break
 (:func:`torchcrack.bench.speed.warm_states`), then B copies of it are continued for ``steps`` accepted

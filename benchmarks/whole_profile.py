@@ -3,7 +3,7 @@
     OMP_NUM_THREADS=1 python benchmarks/whole_profile.py [N] [C_END] [LINES]     # defaults: 100 10 45
 
 Prints the accepted steps, trials and broken count, then the profile sorted by own time.
-Results: docs/performance.md, "The Fig. 7 target side by side with the code the issue was filed against".
+Results: docs/performance.md, "The whole Fig. 7 scene to C = 10".
 """
 import cProfile
 import pstats
