@@ -302,10 +302,13 @@ resolution = 256
 TOLERANCE = dict(n_cells=1, area_mean=0.08, crack_area_fraction=0.005, domokos_n=0.5, domokos_n_star=0.6,
                  domokos_v=0.2, T_fraction=0.3)
 MEAN_TOLERANCE = dict(domokos_n=0.15, domokos_n_star=0.2, domokos_v=0.03, T_fraction=0.1)
-# cells counted equal in at least this share of the masks: a lattice feature under a pixel
-# (a crack of sliver triangles with no pixel centre, a joint along an edge under 2 pixels
-# long) is not in the mask (docs/statistics.md): 27 of dataset_small's 30; the default test's 8
-# masks allow one such miss (the factor backend installed changes which patterns a run makes)
+# cells counted equal in at least this share of the masks: a lattice feature under a pixel (a
+# crack of sliver triangles with no pixel centre) is not in the mask, and a lattice neck under 3
+# pixels (a joint across an edge 2.35 px long, a sliver triangle 1.68 px thick, a crack tip 0.9 px
+# from the hull, the joint outside the image square) is cut by separate as the vertex pinches are,
+# which no pixel rule tells apart (docs/statistics.md, "Why the cells are not equal"): 37 of
+# dataset_small's 40; the default test's 8 masks allow one such miss (the factor backend
+# installed changes which patterns a run makes)
 CELLS_EQUAL = 0.85
 LENGTH_RATIO = (0.85, 1.05)
 
