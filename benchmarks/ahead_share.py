@@ -1,4 +1,4 @@
-"""How much of a run torchcrack.ahead takes: calls, steps taken ahead against all accepted steps, and
+"""How much of a run torchcrack.loop.ahead takes: calls, steps taken ahead against all accepted steps, and
 the CPU those calls cost, for B layers of the Fig. 7 scene (default settings, no snapshots).
 
     OMP_NUM_THREADS=1 python benchmarks/ahead_share.py [N] [C_END] [B]      # defaults 100 10 1
@@ -13,8 +13,8 @@ import math, os, sys, time, warnings
 import torch
 
 import torchcrack as tc
-from torchcrack.settings import Tuning
-from torchcrack import ahead
+from torchcrack.loop.settings import Tuning
+from torchcrack.loop import ahead
 
 torch.set_num_threads(1)
 warnings.simplefilter("ignore")

@@ -28,7 +28,7 @@ import sys, torch
 torch.set_num_threads(1)
 from torchcrack import config
 from torchcrack.bench import expert
-from torchcrack.chunk import lattice_of
+from torchcrack.run.chunk import lattice_of
 cfg = config.load(sys.argv[1])
 members = cfg.members()[int(sys.argv[2])::int(sys.argv[3])]
 for m in members:
@@ -52,7 +52,7 @@ def timed(commands: list[list[str]]) -> tuple[float, float]:
 
 
 def main() -> None:
-    from torchcrack import config
+    from torchcrack.run import config
     path = sys.argv[1] if len(sys.argv) > 1 else "configs/dataset_small.toml"
     layers = len(config.load(path).members())
     tc = [sys.executable, "-m", "torchcrack", "run", path, "--quiet"]

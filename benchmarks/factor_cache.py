@@ -8,9 +8,9 @@ import math, time
 import numpy as np
 import torch
 import torchcrack as tc
-from torchcrack.operator import build
-from torchcrack.stiffness import assemble
-from torchcrack import solvers
+from torchcrack.model.operator import build
+from torchcrack.model.stiffness import assemble
+from torchcrack.linalg import solvers
 
 torch.set_num_threads(1)
 op = build(tc.make_lattice("random", 100, 10 * math.sqrt(2), 0.5, 0))

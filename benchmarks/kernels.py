@@ -6,7 +6,7 @@ Prints microseconds per call, best of 7 repeats of 200 calls, one torch thread:
 - a comparison with a threshold, ``any``, ``isfinite`` and a count on 2N entries, in torch and in numpy;
 - a product, a ``where`` and a contiguous copy of a (1, N, 2) array with a factor broadcast along the
   short last axis, against the same with a (1, N, 2) factor;
-- :func:`torchcrack.slip.project` per layer at B = 1 and 16 (about a third of the sites slipping), with
+- :func:`torchcrack.model.slip.project` per layer at B = 1 and 16 (about a third of the sites slipping), with
   the arrays hot, its per-site factors repeated by numpy (``slip._pair``) and by torch's broadcast copy.
 Results: docs/performance.md, "The trial's mask tests and slip copies".
 """
@@ -16,7 +16,7 @@ import timeit
 import numpy as np
 import torch
 
-from torchcrack import slip
+from torchcrack.model import slip
 
 
 def us(f) -> float:

@@ -1,4 +1,4 @@
-"""Peak memory per site: what torchcrack.budget's constants rest on.
+"""Peak memory per site: what torchcrack.run.budget's constants rest on.
 
 Each row is a fresh process (``/usr/bin/time``'s peak RSS would do too; here the process reads its
 own ``ru_maxrss``): after importing torchcrack, after building the lattice, and after simulating

@@ -1,7 +1,7 @@
 """Issue 24, item 6: a random design on one shared lattice (batched) against one lattice per member.
 
 Runs one random design (N layers over Cs, tau and mu; the same draws both times) twice through
-:func:`torchcrack.rundir.run`, in this process, one after the other (the order alternates with
+:func:`torchcrack.run.rundir.run`, in this process, one after the other (the order alternates with
 each pair): ``shared``, the default, where every member takes the ``[lattice] seed`` lattice and
 the members run in chunks of ``[run] batch_size = auto``; and ``per member``, ``[sweep] seed =
 [0, 1, ..., N - 1]``, where every member has its own lattice and so its own chunk of one. One
@@ -19,7 +19,7 @@ import time
 import tomllib
 from pathlib import Path
 
-from torchcrack import chunk, config, rundir
+from torchcrack.run import chunk, config, rundir
 
 DESIGN = """
 [lattice]

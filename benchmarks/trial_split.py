@@ -18,7 +18,9 @@ import warnings
 
 import torch
 
-from torchcrack import locate, operator, precond, stepping
+from torchcrack.loop import locate, stepping
+from torchcrack.model import operator
+from torchcrack.linalg import precond
 from trial_window import cracking, window
 
 clock = time.process_time

@@ -11,7 +11,7 @@ import dataclasses
 
 import torchcrack as tc
 from torchcrack.bench import speed
-from torchcrack.operator import build
+from torchcrack.model.operator import build
 
 
 def cracking(n: int, steps: int):

@@ -1,6 +1,6 @@
 """A baseline to beat on a torchcrack dataset: a small CNN on the masks and a linear fit on the
 pattern statistics, both predicting Cs and log tau, fitted on train, scored (R^2, MAE) on every
-split (torchcrack.baseline has the method).
+split (torchcrack.data.baseline has the method).
 
     python examples/baseline.py runs/dataset_small            # a run directory or its dataset/
     python examples/baseline.py runs/dataset_small --epochs 10 --quiet
@@ -10,7 +10,7 @@ import json
 import sys
 import time
 
-from torchcrack import baseline
+from torchcrack.data import baseline
 
 
 def main(argv=None) -> int:

@@ -1,4 +1,4 @@
-"""Calm steps taken several at a time (torchcrack.ahead) are the loop's steps, bit for bit."""
+"""Calm steps taken several at a time (torchcrack.loop.ahead) are the loop's steps, bit for bit."""
 import math
 
 import numpy as np
@@ -6,10 +6,12 @@ import pytest
 import torch
 
 import torchcrack as tc
-from torchcrack import ahead, cg, slip, stepping
-from torchcrack.operator import columns
-from torchcrack.settings import Tuning
-from torchcrack.stepping import MemoryRecorder
+from torchcrack.loop import ahead, stepping
+from torchcrack.linalg import cg
+from torchcrack.model import slip
+from torchcrack.model.operator import columns
+from torchcrack.loop.settings import Tuning
+from torchcrack.loop.stepping import MemoryRecorder
 
 H_MAX = ahead.H_MAX     # as shipped (Tuning.ahead_steps; the runs below set it)
 

@@ -129,7 +129,7 @@ def test_speed_files_and_columns(spd):
     md = (out / "speed.md").read_text()
     for heading in ("## Per layer and accepted step", "## Shortcuts", "## Memory traffic", "## Targets"):
         assert heading in md
-    from torchcrack import solvers
+    from torchcrack.linalg import solvers
     if solvers.installed("cholmod"):      # the calm pass against the expert's plain step, with its verdict
         assert "## Calm pass against a plain step" in md and (out / "calm.csv").exists()
         assert "- calm pass, n = 10, B = 1: " in md.split("## Targets")[1]
@@ -225,7 +225,7 @@ def test_whole_run_batch_rows_are_batches_whose_layers_alone_match_them():
 
 
 def test_fig7_target_line_reads_the_whole_run_of_the_backend_a_run_picks():
-    from torchcrack import solvers
+    from torchcrack.linalg import solvers
     picked = solvers.resolve("auto")
     whole = [dict(solver=s, wall_s=400.0) for s in solvers.SOLVERS[1:] if s != picked] + \
         [dict(solver=picked, wall_s=61.25)]
@@ -253,7 +253,7 @@ def test_calm_target_lines_name_the_bounded_cases_with_their_verdicts():
 
 
 def test_calm_vs_plain_times_a_calm_window_against_the_plain_step():
-    from torchcrack import solvers
+    from torchcrack.linalg import solvers
     from torchcrack.bench import calm
     rows = calm.calm_vs_plain(ns=(10,), batches=(1, 4), reps=1, steps=200, say=lambda *_: None)
     assert [(r["n"], r["batch"]) for r in rows] == [(10, 1), (10, 4)]

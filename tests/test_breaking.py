@@ -5,7 +5,8 @@ import math
 import pytest
 import torch
 
-from torchcrack import breaking, stepping
+from torchcrack.model import breaking
+from torchcrack.loop import stepping
 
 f64 = torch.float64
 

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 import torchcrack as tc
-from torchcrack import config, dataset, design, rundir, statistics
+from torchcrack.run import config, rundir
+from torchcrack.data import writer as dataset, design, statistics
 from torchcrack.cli import main
 
 TINY = """
@@ -178,7 +179,7 @@ def test_sigterm_leaves_an_interrupted_manifest(tmp_path):
 
 
 def test_interrupted_run_keeps_finished_work_and_says_interrupted(tmp_path):
-    from torchcrack import rundir
+    from torchcrack.run import rundir
     cfg = config.load(write(tmp_path, TINY))
 
     def progress(info):

@@ -3,13 +3,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from torchcrack import configdoc, rules
+from torchcrack.run import configdoc
+from torchcrack.base import rules
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "config.md"
 
 
 def test_the_config_doc_agrees_with_the_code():
-    assert configdoc.check(DOC.read_text()) == [], "rewrite it: python -m torchcrack.configdoc docs/config.md"
+    assert configdoc.check(DOC.read_text()) == [], "rewrite it: python -m torchcrack.run.configdoc docs/config.md"
 
 
 def test_a_doc_that_drifts_is_caught():

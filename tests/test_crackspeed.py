@@ -2,8 +2,9 @@
 import numpy as np
 import pytest
 
-from torchcrack import crackspeed, make_lattice, simulate, Layers, Settings
-from torchcrack.stepping import MemoryRecorder
+from torchcrack.paper import crackspeed
+from torchcrack import make_lattice, simulate, Layers, Settings
+from torchcrack.loop.stepping import MemoryRecorder
 
 A = 0.1   # lattice spacing of the synthetic sequences
 
@@ -106,7 +107,7 @@ def test_from_run_reads_a_run_directory_as_the_run_in_memory(tmp_path):
     """crackspeed.from_run(run_dir, member) gives the branches of that member's removals in the
     directory, which are those of the same layers simulated in memory (lattice seed per member,
     the removal order and C of each removal), so a run on disk and its API call agree."""
-    from torchcrack import config, rundir
+    from torchcrack.run import config, rundir
     cfg = config.from_dict({"lattice": {"n": 12, "L": 8.0}, "model": {"mu": 1.0, "tau": 0.01, "Cs": 0.6},
                             "run": {"C_end": 1.3, "images": False}, "sweep": {"seed": [0, 1]}})
     out = rundir.run(cfg, tmp_path / "r")

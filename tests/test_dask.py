@@ -11,7 +11,7 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from torchcrack import config, rundir  # noqa: E402
+from torchcrack.run import config, rundir  # noqa: E402
 from test_resume import SWEEP, _files  # noqa: E402
 
 
@@ -77,7 +77,7 @@ def test_dask_tasks_run_with_the_configured_torch_threads(baseline):
     """``[run] threads`` reaches a Dask worker: each task (chunk.advance) sets it in the thread that
     runs the worker's tasks (OpenMP's thread count is per thread: the worker's event loop keeps 1)."""
     import torch
-    from torchcrack import chunk, executor
+    from torchcrack.run import chunk, executor
     cfg, _ = baseline
     cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, threads=2))
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
@@ -93,7 +93,7 @@ def test_dask_tasks_run_with_the_configured_torch_threads(baseline):
 
 def test_missing_dask_is_a_clear_error(monkeypatch):
     import builtins
-    from torchcrack import executor
+    from torchcrack.run import executor
     real = builtins.__import__
 
     def no_dask(name, *a, **kw):
@@ -109,7 +109,7 @@ def test_missing_dask_is_a_clear_error(monkeypatch):
 def test_auto_workers_on_a_scheduler_count_its_workers(baseline, monkeypatch):
     """workers = 0 with a scheduler's address: one chunk per thread of that cluster's workers
     (not this machine's cores), at most one per layer."""
-    from torchcrack import executor
+    from torchcrack.run import executor
     cfg, _ = baseline
     monkeypatch.setattr(executor, "AUTO_MIN_WORK", 0)
     monkeypatch.setattr(executor, "usable_cores", lambda: 1)

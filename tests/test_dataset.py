@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from torchcrack import config, data, dataset, raster, rundir
+from torchcrack.run import config, rundir
+from torchcrack import data
+from torchcrack.data import writer as dataset, raster
 
 TINY = """
 [lattice]
@@ -56,7 +58,7 @@ def test_rows_point_at_files_and_status_is_complete(run_dir):
     import yaml
     head = yaml.safe_load(card.split("---")[1])
     assert head["dataset_info"]["splits"][0]["num_examples"] == 4 and head["license"]
-    from torchcrack.card import IMAGE_COLUMNS          # *file_name columns load as images
+    from torchcrack.data.card import IMAGE_COLUMNS          # *file_name columns load as images
     assert {f["name"] for f in head["dataset_info"]["features"]} == {IMAGE_COLUMNS.get(c, c) for c in df.columns}
     assert "Status: **complete**" in card
     members = {int(m["member"]): m for m in __import__("csv").DictReader(open(run_dir / "members.csv"))}
@@ -99,7 +101,7 @@ def test_huggingface_datasets_loads_every_column(run_dir, tmp_path, monkeypatch)
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     ds = datasets.load_dataset("imagefolder", data_dir=str(run_dir / "dataset"), cache_dir=str(tmp_path / "hf"))
     df = data.load(run_dir / "dataset")
-    from torchcrack.card import IMAGE_COLUMNS
+    from torchcrack.data.card import IMAGE_COLUMNS
     assert sorted(ds) == sorted(set(df["split"]))                 # one split per folder (issue 24)
     train = ds["train"]
     assert set(train.column_names) == {IMAGE_COLUMNS.get(c, c) for c in df.columns}

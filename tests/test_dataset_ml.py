@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 import torch
 
-from torchcrack import card, config, data, datastats, raster, rundir, splits, statistics
-from torchcrack.chunk import lattice_of
+from torchcrack import data, statistics
+from torchcrack.data import card, datastats, raster, splits
+from torchcrack.run import config, rundir
+from torchcrack.run.chunk import lattice_of
 
 # a random design over Cs, tau and mu; root_seed 7 puts its 8 layers in all four splits
 RANDOM = """
@@ -244,7 +246,7 @@ def test_baseline_scores_every_split(run, tmp_path):
     import subprocess
     import sys
     from pathlib import Path
-    from torchcrack import baseline
+    from torchcrack.data import baseline
     res = baseline.run(run, epochs=3, size=32)
     assert res["targets"] == ["Cs", "log_tau"]
     assert set(res["cnn"]) == set(res["linear"]) == set(splits.ALL)

@@ -5,7 +5,8 @@ import tomllib
 import numpy as np
 import pytest
 
-from torchcrack import config, design, rundir
+from torchcrack.run import config, rundir
+from torchcrack.data import design
 
 from resume_sweep import _files  # noqa: E402  (every output file but the manifest)
 
@@ -63,7 +64,7 @@ def test_random_members_cover_their_ranges():
 def test_random_members_share_a_lattice_and_batch_unless_seeds_are_listed():
     """Issue 24, item 6: a random design runs in batches; ``[sweep] seed = [...]`` deals lattice
     seeds round robin (member i: seed[i % k]), independent of N, each seed's members batched."""
-    from torchcrack import chunk
+    from torchcrack.run import chunk
     shared = cfg_of(RANDOM.format(N=40)).members()
     assert len(chunk.plan(shared, 16, 1)) == 3                      # 40 layers in batches of 16, 16, 8
     text = RANDOM.format(N=40).replace("root_seed = 7", "root_seed = 7\nseed = [5, 6, 9]")
@@ -116,7 +117,7 @@ def test_chunks_are_dealt_strided_and_old_run_directories_keep_theirs(tmp_path, 
     a new run records the layout, and a run directory without it (made before) resumes with
     the contiguous chunks its checkpoints belong to."""
     import json
-    from torchcrack import chunk
+    from torchcrack.run import chunk
     ms = [dict(member=i, mu=1.0, tau=0.01, Cs=0.1 * i, seed=i // 8) for i in range(11)]
     ids = lambda cs: [[m["member"] for m in c.members] for c in cs]
     assert ids(chunk.plan(ms, 3)) == [[0, 3, 6], [1, 4, 7], [2, 5], [8, 9, 10]]

@@ -5,10 +5,10 @@ import pytest
 import torch
 
 import torchcrack as tc
-from torchcrack import solvers
+from torchcrack.linalg import solvers
 from torchcrack.bench import expert
-from torchcrack.operator import build
-from torchcrack.stiffness import assemble
+from torchcrack.model.operator import build
+from torchcrack.model.stiffness import assemble
 
 needs_cholmod = pytest.mark.skipif(not solvers.installed("cholmod"), reason="scikit-sparse (CHOLMOD) not installed")
 

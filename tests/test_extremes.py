@@ -117,7 +117,7 @@ def test_smallest_lattice():
 def test_near_degenerate_sites():
     # the seed whose jitter brings two sites closest together among the first 40
     def closest(seed):
-        p = tc.lattice.sites("random", 12, 6.0, 0.5, seed)
+        p = tc.model.lattice.sites("random", 12, 6.0, 0.5, seed)
         d = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(len(p)) * 1e9
         return d.min()
     seed = min(range(40), key=closest)

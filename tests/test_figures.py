@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from torchcrack import cli, figures, rundir
+from torchcrack import cli
+from torchcrack.paper import figures
+from torchcrack.run import rundir
 
 EXPECTED = {
     "fig07": ["fig07.png"], "fig08_10": ["fig08.png", "fig10.png", "fig10_zoom.png"], "fig09": ["fig09.png"],

@@ -1,4 +1,4 @@
-"""Statistics of crack images (torchcrack.imagestats): known answers on drawn tilings, agreement
+"""Statistics of crack images (torchcrack.data.imagestats): known answers on drawn tilings, agreement
 with the lattice statistics of the same snapshots, sets compared, and the measure / compare commands."""
 import math
 
@@ -9,10 +9,12 @@ pytest.importorskip("skimage")
 
 from PIL import Image, ImageDraw                                   # noqa: E402
 
-from torchcrack import compare as C                                # noqa: E402
-from torchcrack import config, data, raster, rundir, statistics    # noqa: E402
-from torchcrack import imagestats as I                             # noqa: E402
-from torchcrack.chunk import lattice_of                            # noqa: E402
+from torchcrack.data import compare as C                                # noqa: E402
+from torchcrack.run import config, rundir                             # noqa: E402
+from torchcrack import data, statistics                             # noqa: E402
+from torchcrack.data import raster                                 # noqa: E402
+from torchcrack.data import imagestats as I                             # noqa: E402
+from torchcrack.run.chunk import lattice_of                            # noqa: E402
 
 
 # --- drawn patterns: segments ((x0, y0), (x1, y1)) in pixels, x = column, y = row ---------------

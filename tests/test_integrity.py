@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchcrack import budget, checkpoint, config, executor, rundir, runfiles, runlock, runstatus
+from torchcrack.run import budget, checkpoint, config, executor, rundir, runfiles, runlock, runstatus
 from torchcrack.cli import main
 
 from resume_sweep import SWEEP, _files  # noqa: E402
@@ -268,7 +268,7 @@ def test_a_run_that_cannot_fit_is_refused_before_anything_is_allocated(tmp_path,
     assert "more than this machine's 24 GB" in err and "lower [lattice] n" in err
     assert not out.exists()
     # the estimate follows the sites it predicts: n = 40's lattice has about the sites estimated
-    from torchcrack import chunk
+    from torchcrack.run import chunk
     assert abs(chunk.lattice_of(config.LatticeConfig(n=40), 0).n_sites / budget.sites_of(40) - 1) < 0.05
 
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial import Voronoi
 
-from torchcrack.lattice import _boundary_edges, make_lattice, signed_area, triangle_quality
+from torchcrack.model.lattice import _boundary_edges, make_lattice, signed_area, triangle_quality
 
 
 @pytest.mark.parametrize("kind", ["random", "regular"])

@@ -1,9 +1,9 @@
-"""torchcrack.masks: numpy's comparisons and mask tests give what torch's formulas give, exactly,
+"""torchcrack.model.masks: numpy's comparisons and mask tests give what torch's formulas give, exactly,
 on awkward data (ties, NaN, +-inf, rows without a True entry, float32, broadcasting, strided views)."""
 import pytest
 import torch
 
-from torchcrack import masks, slip
+from torchcrack.model import masks, slip
 
 
 def _data(B, n, dtype, seed):

@@ -15,7 +15,7 @@ import pytest
 
 SCRIPT = textwrap.dedent("""
     import json, sys
-    from torchcrack import config, rundir
+    from torchcrack.run import config, rundir
 
     def hwm():
         for line in open("/proc/self/status"):
@@ -87,7 +87,7 @@ C_END = "3.0"
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/status")
 def test_in_memory_recorder_grows_the_peak_rss_as_little_as_keeping_nothing():
     # 4 layers at n = 40 to C = 3 (about 3,000 passes, 12,000 rows): keeping each pass's small
-    # row arrays as handed over (before torchcrack.recorder.Columns) added 75-156 MB to the peak
+    # row arrays as handed over (before torchcrack.loop.recorder.Columns) added 75-156 MB to the peak
     # (five runs), against 35 MB for a recorder that keeps nothing (the loop's own working set);
     # rows copied into growing columns add 37-38 MB
     runs = {mode: subprocess.Popen([sys.executable, "-c", RECORDER_SCRIPT, mode, C_END], stdout=subprocess.PIPE,
@@ -103,7 +103,7 @@ def test_in_memory_recorder_grows_the_peak_rss_as_little_as_keeping_nothing():
 
 SEEDS_SCRIPT = textwrap.dedent("""
     import json, sys
-    from torchcrack import config, rundir
+    from torchcrack.run import config, rundir
     seeds = int(sys.argv[2])
     text = '''
     [lattice]

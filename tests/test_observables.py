@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from torchcrack import make_lattice
-from torchcrack.observables import cells, triangle_adjacency
+from torchcrack.data.observables import cells, triangle_adjacency
 
 
 def test_intact_layer_is_one_cell_of_full_area():

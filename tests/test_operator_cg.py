@@ -3,8 +3,9 @@ import pytest
 import scipy.sparse.linalg as spla
 import torch
 
-from torchcrack import cg, energy, operator, precond, solvers, stiffness
-from torchcrack.energy import e1
+from torchcrack.linalg import cg, precond, solvers
+from torchcrack.model import energy, operator, stiffness
+from torchcrack.model.energy import e1
 
 f64 = torch.float64
 

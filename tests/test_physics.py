@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from torchcrack import cg, make_lattice, operator, relaxation, slip, stiffness
+from torchcrack.linalg import cg
+from torchcrack import make_lattice
+from torchcrack.model import operator, relaxation, slip, stiffness
 
 f64 = torch.float64
 

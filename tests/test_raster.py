@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 from matplotlib.tri import Triangulation
 
-from torchcrack import make_lattice, raster
+from torchcrack import make_lattice
+from torchcrack.data import raster
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from torchcrack.recorder import SERIES_COLUMNS, Columns, MemoryRecorder
+from torchcrack.loop.recorder import SERIES_COLUMNS, Columns, MemoryRecorder
 
 
 def _rows(member, step, dtype=np.float64):

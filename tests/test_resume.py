@@ -16,7 +16,9 @@ import pytest
 import torch
 
 import torchcrack as tc
-from torchcrack import checkpoint, config, rundir, runlock, runstatus, solvers, tables
+from torchcrack.run import checkpoint, config, rundir, runlock, runstatus
+from torchcrack.linalg import solvers
+from torchcrack.base import tables
 from torchcrack.cli import main
 
 from resume_sweep import SWEEP, _files  # noqa: E402  (the uninterrupted sweep: conftest.sweep)
@@ -52,7 +54,7 @@ def test_simulate_stopped_and_continued_is_the_same_run(solver, solve):
     whole = tc.simulate(lat, layers, s)
     assert (whole.n_broken > 0).all()
     assert (whole.state.factor_base > 0).any() == (solver != "cholmod")
-    from torchcrack import stepping
+    from torchcrack.loop import stepping
     built = []
     real_init = stepping._Relaxation.__init__
 
@@ -60,7 +62,7 @@ def test_simulate_stopped_and_continued_is_the_same_run(solver, solve):
         built.append(1)
         real_init(self, *a, **k)
     for cut, replay in ((240, True), (300, True), (300, False)):
-        # before the pass after a layer's cut-th step (a pass may take many calm steps: torchcrack.ahead)
+        # before the pass after a layer's cut-th step (a pass may take many calm steps: torchcrack.loop.ahead)
         part = tc.simulate(lat, layers, s, stop=lambda st: bool((st.steps > cut).any()))
         assert "incomplete" in part.status and (part.state.n_broken > 0).any()
         assert part.handoff is not None and part.handoff.state is part.state
@@ -208,10 +210,10 @@ def test_status_of_a_failed_layer(tmp_path, capsys):
 
 def test_full_disk_is_one_line_and_the_checkpoint_stays_usable(sweep, tmp_path, monkeypatch, capsys):
     """ENOSPC on a write: exit 1 with one line naming the directory; the run then resumes to the same outputs."""
-    from torchcrack import faults
+    from torchcrack.base import faults
     root, whole = sweep
     out = tmp_path / "full"
-    from torchcrack import runfiles
+    from torchcrack.run import runfiles
     real = runfiles.append_rows
     calls = [0]
 
@@ -292,7 +294,7 @@ def test_a_full_sweep_in_chunks_equals_one_batch(sweep, tmp_path, monkeypatch):
 
 def test_auto_workers_rule():
     """workers = 0: one process per core (at most one per layer) from AUTO_MIN_WORK layer-site-C on, else 1."""
-    from torchcrack.executor import AUTO_MIN_WORK, auto_workers
+    from torchcrack.run.executor import AUTO_MIN_WORK, auto_workers
     assert auto_workers(16, 1880, 3.0, cores=2) == 2          # configs/dataset_small.toml
     assert auto_workers(16, 11600, 10.0, cores=8) == 8        # configs/sweep16.toml on 8 cores
     assert auto_workers(3, 11600, 10.0, cores=8) == 3         # no more processes than layers
@@ -328,7 +330,7 @@ def test_automatic_chunking_is_resolved_once_and_a_resume_keeps_it(sweep, tmp_pa
     on it); a resume asking for auto where auto would now give another value (another machine) cuts
     the members as the run did and finishes with the uninterrupted run's files. (The executor is kept
     in this process, so that only the chunking follows the count.)"""
-    from torchcrack import chunk, executor
+    from torchcrack.run import chunk, executor
     root, whole = sweep
     assert config.load(whole / "config.toml").run.workers == 1          # a small sweep: one process
     monkeypatch.setattr(executor, "make", lambda kind, workers=1, scheduler="": executor.InProcess())
@@ -354,7 +356,7 @@ def test_automatic_chunking_is_resolved_once_and_a_resume_keeps_it(sweep, tmp_pa
 def test_auto_batch_rule():
     """batch_size = 0: a layer of more than ALONE_SITES sites alone, smaller ones about BATCH_SITES
     sites per chunk, at most BATCH_MAX layers."""
-    from torchcrack.chunk import ALONE_SITES, BATCH_MAX, BATCH_SITES, auto_batch
+    from torchcrack.run.chunk import ALONE_SITES, BATCH_MAX, BATCH_SITES, auto_batch
     assert auto_batch(11600) == 1 and auto_batch(7440) == 1            # n = 100, 80: alone
     assert auto_batch(ALONE_SITES + 1) == 1
     assert auto_batch(4200) == 4                                        # n = 60

@@ -17,7 +17,7 @@ import time
 import pytest
 import torch
 
-from torchcrack import runstatus
+from torchcrack.run import runstatus
 from resume_sweep import SWEEP, _files  # noqa: F401  (the uninterrupted run: conftest.sweep)
 
 CASES = [                        # executor, workers, signal; all in the slow phase (each is a whole sweep signalled)

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from torchcrack import config, scenes
+from torchcrack.run import config, scenes
 from torchcrack.cli import main
 
 

@@ -10,9 +10,10 @@ import scipy.sparse as sp
 import torch
 
 import torchcrack as tc
-from torchcrack import config, precond, rundir, solvers
-from torchcrack.operator import build
-from torchcrack.stiffness import assemble
+from torchcrack.run import config, rundir
+from torchcrack.linalg import precond, solvers
+from torchcrack.model.operator import build
+from torchcrack.model.stiffness import assemble
 
 BACKENDS = [pytest.param(s, marks=pytest.mark.skipif(not solvers.installed(s), reason=f"{s} not installed"))
             for s in ("cholmod", "cholespy", "superlu")]
@@ -217,10 +218,12 @@ def test_direct_solve_tests_the_guess_only_where_it_can_pass(lat, monkeypatch):
     guesses pass until a removal): the products with K are the tested guesses, every kept guess
     was a tested one, no trial after a removal tests but on the periodic recheck, and few trials
     that did not keep their guess tested it. With guess_every = 1 every trial tests. (The loop's
-    own trials: the calm steps that torchcrack.ahead takes several at a time test their guesses
+    own trials: the calm steps that torchcrack.loop.ahead takes several at a time test their guesses
     outside cg.direct, tests/test_ahead.py.)"""
-    from torchcrack import cg, settings as settings_mod, stiffness
-    from torchcrack.settings import Tuning
+    from torchcrack.linalg import cg
+    from torchcrack.loop import settings as settings_mod
+    from torchcrack.model import stiffness
+    from torchcrack.loop.settings import Tuning
     loop_only = Tuning(ahead_steps=0)
     calls, seen = [], []
     bind = stiffness.Stiffness.bind
@@ -263,7 +266,7 @@ def test_an_old_run_directory_resumes_with_cg_under_set_and_its_own_config(tmp_p
     with --set of a key that only says how it runs, and with a config file that has no solve key
     either (both mean CG there), and its trials are then solved by CG, not by today's default
     direct solve; asking for another method is a one-line error naming the key."""
-    from torchcrack import settings as settings_mod
+    from torchcrack.loop import settings as settings_mod
     from torchcrack.cli import main
     used = []
     for name, f in list(settings_mod.LINEAR.items()):
@@ -278,7 +281,7 @@ def test_an_old_run_directory_resumes_with_cg_under_set_and_its_own_config(tmp_p
     (out / "config.toml").write_text("\n".join(l for l in (out / "config.toml").read_text().splitlines()
                                                if not l.startswith("solve")))
 
-    from torchcrack import runfiles
+    from torchcrack.run import runfiles
     members = config.load(out / "config.toml").members()
 
     def as_old():        # interrupted before its chunk finished: no layer final in members.csv

@@ -4,7 +4,7 @@ import pytest
 from matplotlib.tri import Triangulation
 
 from torchcrack import make_lattice
-from torchcrack import statistics as S
+from torchcrack.data import statistics as S
 
 
 def cut(lat, segments, step=0.02):

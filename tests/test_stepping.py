@@ -181,7 +181,9 @@ def test_resume_from_a_state_equals_one_run(lat):
 def test_incremental_load_and_factor_match_a_fresh_assembly(lat, solver):
     """The shrink load and the preconditioner are updated per removal; both must equal a rebuild
     (per backend: Woodbury with refactors for superlu/cholespy, downdates for cholmod)."""
-    from torchcrack import operator, solvers, stepping
+    from torchcrack.model import operator
+    from torchcrack.linalg import solvers
+    from torchcrack.loop import stepping
     if not solvers.installed(solver):
         pytest.skip(f"{solver} is not installed")
     op = operator.build(lat)

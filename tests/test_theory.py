@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from torchcrack import theory
+from torchcrack.paper import theory
 
 
 def test_f_plus0_reduces_to_its_scaled_form():

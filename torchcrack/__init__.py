@@ -5,10 +5,14 @@ Phys. Rev. E 60, 6449 (1999). See README.md for the model and the API.
 """
 import warnings as _warnings
 
-from .lattice import Lattice, make_lattice
-from .state import Layers, State
-from .stepping import Failure, MemoryRecorder, Result, Settings, simulate
-from .warnings import TorchcrackWarning
+from .model.lattice import Lattice, make_lattice
+from .model.state import Layers, State
+from .loop.stepping import Failure, MemoryRecorder, Result, Settings, simulate
+from .base.version import __version__
+from .base.warnings import TorchcrackWarning
+from . import _moved
+
+_moved.install()
 
 # torch marks sparse CSR as beta and warns on every construction; the operators here
 # are built once per lattice and checked by the tests against a dense assembly
@@ -16,6 +20,5 @@ _warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta
 _warnings.filterwarnings("ignore", message="Sparse invariant checks are implicitly disabled",
                          category=UserWarning)
 
-__version__ = "0.1.0"
 __all__ = ["Lattice", "make_lattice", "Layers", "State", "Settings", "simulate", "Result", "Failure",
            "MemoryRecorder", "TorchcrackWarning", "__version__"]

@@ -1,17 +1,17 @@
 """Command line: a thin layer over the library calls.
 
-  torchcrack run [CONFIG|SCENE] [--out DIR] [--set section.key=value ...] -> torchcrack.rundir.run
-  torchcrack scenes [--copy NAME [DEST]]                              -> torchcrack.scenes
-  torchcrack run [CONFIG] --resume RUN_DIR [--set ...]               -> torchcrack.rundir.resume
-  torchcrack run CONFIG --out RUN_DIR --resume                       -> torchcrack.rundir.resume (starts or continues)
-  torchcrack status RUN_DIR                                          -> torchcrack.runstatus.read
-  torchcrack stats RUN_DIR (or RUN_DIR/dataset)                        -> torchcrack.runstats.write
+  torchcrack run [CONFIG|SCENE] [--out DIR] [--set section.key=value ...] -> torchcrack.run.rundir.run
+  torchcrack scenes [--copy NAME [DEST]]                              -> torchcrack.run.scenes
+  torchcrack run [CONFIG] --resume RUN_DIR [--set ...]               -> torchcrack.run.rundir.resume
+  torchcrack run CONFIG --out RUN_DIR --resume                       -> torchcrack.run.rundir.resume (starts or continues)
+  torchcrack status RUN_DIR                                          -> torchcrack.run.runstatus.read
+  torchcrack stats RUN_DIR (or RUN_DIR/dataset)                        -> torchcrack.run.runstats.write
   torchcrack theory1d [--out DIR] [--quick]                           -> torchcrack.oned.report.write_report
   torchcrack bench accuracy|speed|dataset|checkpoint|expert [--quick] [--whole-run] [--pairs N] [--out DIR]
                                                   -> torchcrack.bench.{accuracy,speed,dataset_cost,checkpoint,versus}.run
-  torchcrack figures [--quick] [--only FIG ...] [--out DIR] [--set ...] -> torchcrack.figures.make
-  torchcrack measure IMAGE_OR_FOLDER... [--pixel-size S] [--out DIR]  -> torchcrack.compare.measure_files
-  torchcrack compare A B [--out DIR]                                  -> torchcrack.compare.compare
+  torchcrack figures [--quick] [--only FIG ...] [--out DIR] [--set ...] -> torchcrack.paper.figures.make
+  torchcrack measure IMAGE_OR_FOLDER... [--pixel-size S] [--out DIR]  -> torchcrack.data.compare.measure_files
+  torchcrack compare A B [--out DIR]                                  -> torchcrack.data.compare.compare
 Exit codes: 0 success (a complete run resumed: nothing to do), 1 a run failed (or its directory
 cannot be written, or this writer lost its lock), 2 bad input (config, arguments, a changed config
 on resume, a run that cannot fit, an occupied or live run directory), 141 stdout closed (a pipe),
@@ -30,7 +30,7 @@ from . import __version__
 class ProgressBar:
     """The run's progress on stderr through tqdm: mean C reached of C_end, triangles broken,
     layers finished, chunks done, elapsed time and tqdm's ETA (redrawn on a TTY, else a line
-    every 10 s). Called with the dicts :func:`torchcrack.rundir.run` reports."""
+    every 10 s). Called with the dicts :func:`torchcrack.run.rundir.run` reports."""
 
     def __init__(self, stream=sys.stderr):
         from tqdm import tqdm
@@ -55,7 +55,7 @@ def _layers(n: int) -> str:
 def _cmd_run(args) -> int:
     from pathlib import Path
 
-    from . import budget, config, rundir, runlock, scenes
+    from .run import budget, config, rundir, runlock, scenes
     resume = args.resume if isinstance(args.resume, str) else args.out if args.resume else None
     if args.resume is True and args.out is None:
         print("torchcrack: error: --resume without a RUN_DIR needs --out RUN_DIR", file=sys.stderr)
@@ -115,7 +115,7 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_scenes(args) -> int:
-    from . import scenes
+    from .run import scenes
     if args.copy:
         name, dest = args.copy[0], args.copy[1] if len(args.copy) > 1 else "."
         try:
@@ -131,7 +131,7 @@ def _cmd_scenes(args) -> int:
 
 
 def _cmd_status(args) -> int:
-    from . import runstatus
+    from .run import runstatus
     try:
         st = runstatus.read(args.run_dir)
     except (OSError, ValueError) as e:
@@ -151,7 +151,7 @@ def _summary(out, summary: dict) -> str:
 
 
 def _cmd_stats(args) -> int:
-    from . import runstats
+    from .run import runstats
     try:
         df = runstats.write(args.run_dir)
     except FileNotFoundError as e:
@@ -195,7 +195,8 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_figures(args) -> int:
-    from . import config, figures
+    from .run import config
+    from .paper import figures
     log = (lambda line: print(line, file=sys.stderr)) if not args.quiet else (lambda line: None)
     try:
         made = figures.make(args.out, quick=args.quick, only=args.only, overrides=tuple(args.set or ()), log=log)
@@ -212,7 +213,7 @@ def _image_options(args) -> dict:
 
 
 def _cmd_measure(args) -> int:
-    from . import compare
+    from .data import compare
     files, missing = compare.expand(args.images)
     for msg in missing:
         print(f"torchcrack: error: {msg}", file=sys.stderr)
@@ -231,7 +232,7 @@ def _cmd_measure(args) -> int:
 
 
 def _cmd_compare(args) -> int:
-    from . import compare
+    from .data import compare
     opts = _image_options(args)
     try:
         sets = [compare.measure_set(src, args.pixel_size, progress=not args.quiet, **opts) for src in (args.a, args.b)]
@@ -327,12 +328,12 @@ def parser() -> argparse.ArgumentParser:
 
 
 def _on_sigterm(signum, frame):
-    from .rundir import Terminated
+    from .run.rundir import Terminated
     raise Terminated(f"signal {signum}")
 
 
 def main(argv: list[str] | None = None) -> int:
-    from . import config, rundir
+    from .run import config, rundir
     args = parser().parse_args(argv)
     previous = None
     if threading.current_thread() is threading.main_thread():

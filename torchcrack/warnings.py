@@ -1,5 +1,3 @@
-"""The package's one warning class."""
-
-
-class TorchcrackWarning(UserWarning):
-    """A setting was adjusted or a result needs the user's attention."""
+"""The package's warning class (:mod:`torchcrack.base.warnings`), at the path warning filters name:
+``-W "ignore::torchcrack.warnings.TorchcrackWarning"``."""
+from .base.warnings import TorchcrackWarning  # noqa: F401

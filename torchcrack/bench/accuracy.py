@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import Layers, Settings, make_lattice, simulate
-from ..observables import cells
+from ..data.observables import cells
 from . import report
 
 REFERENCE = dict(cg_tol=1e-10, dt_max=1e-4, locate="interpolation", slip_iters=2, integrator="exact")

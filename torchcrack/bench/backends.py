@@ -1,6 +1,6 @@
 """The factor backends side by side (issue 10): per-layer trial time, the step's time split, whole runs.
 
-- :func:`backend_rows`: for every installed backend of :mod:`torchcrack.solvers`, the batched
+- :func:`backend_rows`: for every installed backend of :mod:`torchcrack.linalg.solvers`, the batched
   cracking window of :mod:`torchcrack.bench.speed` (same states, same passes) per (n, B),
   plus the backend's own single-column solve on that n's unbroken K (the unit of the
   per-trial target).
@@ -20,9 +20,11 @@ import time
 
 import numpy as np
 
-from .. import Layers, Settings, make_lattice, simulate, solvers, stepping
+from .. import Layers, Settings, make_lattice, simulate
+from ..linalg import solvers
+from ..loop import stepping
 from . import window
-from ..stiffness import assemble
+from ..model.stiffness import assemble
 
 WHOLE_FULL = dict(n=100, L=10 * math.sqrt(2), C_end=10.0, snapshots=(0.86, 0.97, 1.46, 10.0))   # configs/fig7.toml
 WHOLE_QUICK = dict(n=16, L=10.0, C_end=1.6, snapshots=())
@@ -216,9 +218,9 @@ BATCH_RUNS_QUICK = dict(ns=(16,), C_end=1.2, pairs=1)
 
 def batch_runs(quick: bool, say=print) -> list[dict]:
     """Whole runs (C = 0 to C_end) of a batch against its layers alone, at each n of the plan, with the
-    batch ``[run] batch_size = 0`` resolves to there (:func:`torchcrack.chunk.auto_batch`), or 2 where
+    batch ``[run] batch_size = 0`` resolves to there (:func:`torchcrack.run.chunk.auto_batch`), or 2 where
     that is 1 (to show what a batch would cost); :func:`batch_vs_alone`'s rows, each with ``auto``."""
-    from .. import chunk
+    from ..run import chunk
     plan = BATCH_RUNS_QUICK if quick else BATCH_RUNS_FULL
     rows = []
     for n in plan["ns"]:

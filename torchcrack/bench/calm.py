@@ -11,7 +11,7 @@ two runs (to ``window.CALM_C`` and ``steps`` steps of dt_max = 0.001 further), s
 factorization drop out; the median of ``reps`` such differences (a best-of of a difference is
 biased low). torchcrack's side is the speed bench's calm window (``steps`` steps per layer from
 ``window.CALM_C``; nothing slips or breaks, each step tests the extrapolated guess with one product
-with K, and most steps are taken several at a time by :mod:`torchcrack.ahead`), best of ``reps``,
+with K, and most steps are taken several at a time by :mod:`torchcrack.loop.ahead`), best of ``reps``,
 per layer-trial.
 Targets: n = 10, B = 1 within 1.5x the plain step; n = 40, B = 16 at most 0.5x per layer.
 """
@@ -21,8 +21,9 @@ import dataclasses
 import math
 import statistics
 
-from .. import make_lattice, solvers
-from ..operator import build
+from .. import make_lattice
+from ..linalg import solvers
+from ..model.operator import build
 from . import expert, window
 
 TARGETS = {(10, 1): 1.5, (40, 16): 0.5}     # (n, B) -> at most this x the plain step

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import torch
 
-from .. import checkpoint, config, rundir
-from ..lattice import make_lattice
-from ..state import State
+from ..run import checkpoint, config, rundir
+from ..model.lattice import make_lattice
+from ..model.state import State
 from . import report
 
 SCENE = """
@@ -38,9 +38,9 @@ REPLAY_BROKEN, REPLAY_PENDING = 1500, 20
 
 def _replay_seconds(lat) -> float:
     """Wall seconds to rebuild the relaxation of 16 layers from a removal history (random order)."""
-    from ..operator import build
-    from ..state import Layers
-    from ..stepping import Settings, _Relaxation
+    from ..model.operator import build
+    from ..model.state import Layers
+    from ..loop.stepping import Settings, _Relaxation
     op = build(lat)
     B, M = 16, op.n_triangles
     g = torch.Generator().manual_seed(0)

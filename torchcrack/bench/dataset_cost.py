@@ -1,7 +1,7 @@
 """What the dataset costs: rasterization, statistics and writing, beside the run they come with.
 
 Rows (per lattice size n, resolution R = 256; best of ``repeats`` timings):
-- ``pixel map``: :func:`torchcrack.raster.lattice_map`, once per lattice and run;
+- ``pixel map``: :func:`torchcrack.data.raster.lattice_map`, once per lattice and run;
 - ``mask``: one crack mask from the map (a gather), and ``mask + PNG``: with the PNG written;
 - ``statistics``: :func:`torchcrack.statistics.snapshot` (cells, network, junctions);
 - ``writer add``: one sample as a run writes it (mask, PNG, fields e1 + slip, statistics, row);
@@ -10,7 +10,7 @@ The pattern is a synthetic crack network with Fig. 7's density: triangles whose 
 within half a lattice spacing of a Voronoi edge of random seeds, one seed per 4 x 4 area.
 
 Side by side (``scene``): the Fig. 7 scene (``quick``: the quick scene) run twice by
-:func:`torchcrack.rundir.run`, ``[dataset] write`` on and off, same process, one after the
+:func:`torchcrack.run.rundir.run`, ``[dataset] write`` on and off, same process, one after the
 other; the overhead is the wall-time ratio minus 1.
 Output: ``dataset.csv`` and ``dataset.md`` in ``out_dir``.
 """
@@ -23,8 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import config as config_mod, dataset, make_lattice, raster, statistics
-from ..recorder import SERIES_COLUMNS
+from ..run import config as config_mod
+from ..data import writer as dataset, raster, statistics
+from .. import make_lattice
+from ..loop.recorder import SERIES_COLUMNS
 from . import report
 
 COLUMNS = ["what", "n", "resolution", "triangles", "ms"]
@@ -89,7 +91,7 @@ def _config(n, L, C_end, snapshots, write: bool):
 
 def scene(scene: dict) -> dict:
     """Wall seconds of one scene run with the dataset and without, one after the other."""
-    from .. import rundir
+    from ..run import rundir
     walls = {}
     with tempfile.TemporaryDirectory() as tmp:
         for write in (False, True):

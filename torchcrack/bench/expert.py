@@ -34,7 +34,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
-from ..solvers import SuperLU
+from ..linalg.solvers import SuperLU
 
 THRESHOLD = 0.5     # kappa Cb^2 / 2 in scaled units
 

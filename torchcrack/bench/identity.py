@@ -22,8 +22,8 @@ import numpy as np
 import torch
 
 import torchcrack as tc
-from torchcrack import solvers
-from torchcrack.stepping import MemoryRecorder
+from torchcrack.linalg import solvers
+from torchcrack.loop.stepping import MemoryRecorder
 
 _CS8, _TAU8 = zip(*itertools.product([0.2, 0.4, 0.7, 1.0], [0.01, 0.2]))
 # name -> (n, L, layer parameters, settings)

@@ -14,7 +14,7 @@ one window per case instead (PLINES: how many of its lines, default 18).
 import sys, dataclasses, json, math, time, warnings
 import torch
 from torchcrack import make_lattice, Layers, Settings, simulate
-from torchcrack.operator import build
+from torchcrack.model.operator import build
 from torchcrack.bench import speed
 import os, types
 

@@ -1,6 +1,6 @@
 """Shared output helpers of the benchmarks: machine description, CSV and markdown tables, progress.
 
-Every file is written through :func:`torchcrack.atomic.replace`, so a reader never sees
+Every file is written through :func:`torchcrack.base.atomic.replace`, so a reader never sees
 a half-written table.
 """
 from __future__ import annotations
@@ -18,8 +18,9 @@ import numpy as np
 import scipy
 import torch
 
-from .. import __version__, atomic
-from ..executor import cpu_model
+from ..base.version import __version__
+from ..base import atomic
+from ..run.executor import cpu_model
 
 
 def machine() -> str:

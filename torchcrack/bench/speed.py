@@ -40,9 +40,10 @@ import numpy as np
 import scipy.sparse.linalg as spla
 import torch
 
-from .. import Layers, MemoryRecorder, Settings, State, make_lattice, simulate, solvers
-from ..operator import build
-from ..stiffness import Stiffness, assemble
+from .. import Layers, MemoryRecorder, Settings, State, make_lattice, simulate
+from ..linalg import solvers
+from ..model.operator import build
+from ..model.stiffness import Stiffness, assemble
 from . import backends, report
 from . import calm as calm_pass      # the module; `calm` is a State in run()
 
@@ -332,7 +333,7 @@ def _calm_markdown(calm_rows: list[dict]) -> str:
     """The section of the calm pass against a plain step."""
     lines = ["", "## Calm pass against a plain step (issue 10)", "",
              "torchcrack's calm window (steps from C = 0.05, nothing slips or breaks, most of them taken ahead by "
-             "`torchcrack.ahead`; the best of the repeats, "
+             "`torchcrack.loop.ahead`; the best of the repeats, "
              "wall ms per layer-trial) against the plain step the issue states its targets by: the expert's "
              "script on the same lattice with scipy's `splu` (its defaults), one solve per step; beside it the "
              "same script with `splu` in torchcrack's symmetric-mode options and with one CHOLMOD factor, stricter "

@@ -75,7 +75,9 @@ def split(code: str, n: int = 100, C_end: float = 1.5) -> dict:
     accumulators (a few us per call on top); ``rest`` is everything else."""
     import contextlib
     import torch
-    from .. import Layers, Settings, make_lattice, operator, simulate, solvers, stiffness
+    from .. import Layers, Settings, make_lattice, simulate
+    from ..model import operator, stiffness
+    from ..linalg import solvers
     from . import expert
     torch.set_num_threads(1)
     lat = make_lattice("random", n, FULL["L"], 0.5, 0)

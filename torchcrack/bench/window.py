@@ -93,7 +93,7 @@ def window(op, layers: Layers, st: State, p: Plan, **settings) -> dict:
     from the progress hook of that pass to that of the pass that completes B p.passes of them.
     A window in steps, not in C: right after the first break the layers take ~100 short steps
     per 0.01 of C (one removal per step), so a window in C would cost ~B x 100 steps. (Not in
-    passes either: a pass takes up to :data:`torchcrack.ahead.H_MAX` calm steps of a layer.)
+    passes either: a pass takes up to :data:`torchcrack.loop.ahead.H_MAX` calm steps of a layer.)
     Solves = accepted + rejected trials (slip_iters = 0).
     """
     rec = MemoryRecorder()

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import torch
 
-from .. import atomic
+from ..base import atomic
 from . import chain as C
 from . import theory as T
 
