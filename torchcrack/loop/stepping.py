@@ -111,65 +111,15 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         ``"failed: ..."`` (``"failed: (before this call)"`` for a state that had failed
         already); the others run on unaffected.
     """
-    choice = settings.choices()
-    asked = settings
-    dtype = settings.torch_dtype
-    if handoff is not None and handoff.lattice is lattice and handoff.settings == settings:
-        op = handoff.op           # the operator its relaxation was made for (checked in _continued)
-    else:
-        op = lattice if isinstance(lattice, StrainOperator) else build(lattice, dtype)
-    layers = Layers.of(layers.mu, layers.tau, layers.Cs, dtype=dtype)
-    B, N, M = layers.batch, op.n_unknowns // 2, op.n_triangles
-    snap_set = {float(s) for s in settings.snapshots}
-    target_C = settings.targets() + [math.inf]           # float64, as requested
-    targets = torch.tensor(target_C, dtype=dtype)
-    # which targets are snapshots, by index: in float32 C_try is the rounded target
-    is_snap = torch.tensor([c in snap_set for c in target_C])
-    exact = auto_exact(settings, layers.tau)
-    cap = torch.where(exact, relaxation.dt_cap(settings.dt_max, layers.tau, relaxation.EXACT),
-                      relaxation.dt_cap(settings.dt_max, layers.tau, choice.integrator))
-    if bool(exact.any()):
-        warnings.warn(f"{settings.integrator} integrator: tau < {EULER_EXACT_BELOW:g} dt_max for "
-                      f"{int(exact.sum())} layer(s); they relax with the exact factor at the uncapped dt (dt capped "
-                      f"at tau would take over {1 / EULER_EXACT_BELOW:.0f}x the steps)", TorchcrackWarning, stacklevel=2)
-    if choice.integrator.caps_at_tau and bool((cap < settings.dt_max).any()):
-        warnings.warn(f"euler integrator: dt capped at tau for layers with tau < dt_max = "
-                      f"{settings.dt_max:g} (explicit relaxation is unstable for dt > 2 tau); "
-                      "use run.integrator = 'exact' to step further", TorchcrackWarning, stacklevel=2)
-    if dtype == torch.float32 and settings.cg_tol < FLOAT32_TOL_FLOOR:
-        warnings.warn(f"cg_tol = {settings.cg_tol:g} is below what float32 residuals can reach; "
-                      f"using {FLOAT32_TOL_FLOOR:g} (use dtype = 'float64' for tighter solves)",
-                      TorchcrackWarning, stacklevel=2)
-        settings = dataclasses.replace(settings, cg_tol=FLOAT32_TOL_FLOOR)
-    dt_min = torch.minimum(torch.full_like(cap, settings.dt_min), cap)
-    st = state if state is not None else State.initial(B, N, M, float(settings.dt_max), dtype)
-    if st.C.shape != (B,) or st.u.shape[1] != N or st.alive.shape[1] != M:
-        raise ValueError(f"state has batch {tuple(st.C.shape)}, {st.u.shape[1]} sites, {st.alive.shape[1]} "
-                         f"triangles; the run has {B} layers, {N} sites, {M} triangles")
-    # targets already passed by a given state (a run continued with new settings): C has
-    # reached them, except the one a cascade is still working at
-    done = (targets[None, :-1] < st.C[:, None]) | ((targets[None, :-1] == st.C[:, None]) & ~st.cascade[:, None])
-    st = st.set(dt=torch.minimum(st.dt, cap), next_target=done.sum(-1))
+    run = _Run(lattice, layers, settings, state, handoff, tuning)
+    st, relax, choice, layers = run.state, run.relax, run.choice, run.layers
     mem = MemoryRecorder() if recorder is None else None
     rec = recorder if recorder is not None else mem
-    relax = _continued(handoff, op, layers, settings, state)
-    if relax is None:
-        relax = _Relaxation(op, layers, settings, st.alive, choice, exact, broke_step=st.broke_step,
-                            factor_base=st.factor_base)
-    stopped = False
-    failures: dict[int, Failure] = {}
-    solves = 0
-    arange_B = torch.arange(B)
-    refreshes_seen = -1             # relax.precond.refreshes when factor_base was last compared
-    # calm steps several at a time (torchcrack.loop.ahead: the same arithmetic), after a direct solve's calm step
-    width = max(M, 2 * N)
-    runs_ahead = tuning.ahead_steps > 0 and choice.guess_decides and width <= tuning.ahead_max_width
-    horizon = ahead.Horizon.start(B * width, tuning.ahead_steps, tuning.ahead_max_width) if runs_ahead else None
+    stopped, failures, solves = False, {}, 0
     t0 = time.perf_counter()
 
     while True:
-        target = targets[st.next_target]
-        target_index = st.next_target
+        target, target_index = run.targets[st.next_target], st.next_target
         running = ~st.failed & torch.isfinite(target)
         if not running.any():
             break
@@ -186,29 +136,116 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         # a state gone non-finite (a damaged checkpoint, an overflow) fails its layer, never runs on
         finite = torch.isfinite(tr.u).flatten(1).all(-1) & torch.isfinite(tr.w).flatten(1).all(-1)
         failed_now = running & ~(tr.converged & finite)
-        # 4. breaking
-        e1 = energy.e1(op.strain(columns(tr.u)), C_try, layers.mu)
+        # 4. breaking: at most one candidate, or dt at its floor (then the strongest is removed)
+        e1 = energy.e1(run.op.strain(columns(tr.u)), C_try, layers.mu)
         cand = breaking.candidates(e1, st.alive)
         n_cand = cand.sum(-1)
         ok = running & ~failed_now
         # at the floor when the intended step is dt_min: the realized C_try - C can round to
         # just above dt_min (C = 2.51, dt 1e-6: 1.00000000014e-6), which must not reject forever
-        at_floor = (st.dt <= dt_min) | (dt_try <= dt_min)
+        at_floor = (st.dt <= run.dt_min) | (dt_try <= run.dt_min)
         reject = ok & (n_cand > 1) & ~st.cascade & ~at_floor
         accept = ok & ~reject
         victim = breaking.strongest(e1, cand)
         remove = accept & (victim >= 0)
-        any_remove = bool(remove.any())
+        reached = accept & (C_try == target)
+        new = run.accepted(st, tr, e1, C_try, dt_try, remove, victim, reached, rec)
+        rejected_before = st.rejected
+        any_reject = bool(reject.any())
+        retry = choice.locate(st.e1, e1, cand, dt_try, run.dt_min) if any_reject else None
+        all_accept = bool(accept.all())
+        st = st.select(accept, new)      # the new state itself where every layer accepts (the common case)
+        if any_reject:
+            st = st.set(dt=torch.where(reject, retry, st.dt),
+                        rejected=torch.where(reject, st.rejected + 1, st.rejected))
+        if bool(failed_now.any()):
+            st = st.set(failed=st.failed | failed_now)
+            for b in torch.nonzero(failed_now).flatten().tolist():
+                failures[b] = failure(run.settings, float(C_try[b]), bool(finite[b]), float(tr.relres[b]))
+        if all_accept or accept.any():
+            run.record(rec, st, new, tr, accept, all_accept, C_try, dt_try, rejected_before, target_index)
+        relax.update(accept, tr.iterations, remove, victim, st.alive)
+        st = run.track_refactors(st)
+        st, taken = run.ahead(st, tr, accept, n_cand, rec)
+        solves += taken
+        if progress is not None:
+            progress(st)
+    return run.result(st, stopped, failures, solves, time.perf_counter() - t0, mem)
+
+
+class _Run:
+    """What one :func:`simulate` call sets up once, and the parts of its pass that are bookkeeping:
+    the accepted state, the recorder's rows and snapshots, the factors' refactors, the calm steps ahead."""
+
+    def __init__(self, lattice, layers: Layers, settings: Settings, state: State | None,
+                 handoff: "Handoff | None", tuning: Tuning):
+        self.lattice, self.asked, self.tuning = lattice, settings, tuning
+        self.choice = choice = settings.choices()
+        dtype = settings.torch_dtype
+        if handoff is not None and handoff.lattice is lattice and handoff.settings == settings:
+            op = handoff.op           # the operator its relaxation was made for (checked in _continued)
+        else:
+            op = lattice if isinstance(lattice, StrainOperator) else build(lattice, dtype)
+        self.op = op
+        self.layers = layers = Layers.of(layers.mu, layers.tau, layers.Cs, dtype=dtype)
+        B, N, M = layers.batch, op.n_unknowns // 2, op.n_triangles
+        snap_set = {float(s) for s in settings.snapshots}
+        self.target_C = target_C = settings.targets() + [math.inf]           # float64, as requested
+        self.targets = targets = torch.tensor(target_C, dtype=dtype)
+        # which targets are snapshots, by index: in float32 C_try is the rounded target
+        self.is_snap = torch.tensor([c in snap_set for c in target_C])
+        exact = auto_exact(settings, layers.tau)
+        self.cap = cap = torch.where(exact, relaxation.dt_cap(settings.dt_max, layers.tau, relaxation.EXACT),
+                                     relaxation.dt_cap(settings.dt_max, layers.tau, choice.integrator))
+        if bool(exact.any()):
+            warnings.warn(f"{settings.integrator} integrator: tau < {EULER_EXACT_BELOW:g} dt_max for "
+                          f"{int(exact.sum())} layer(s); they relax with the exact factor at the uncapped dt (dt "
+                          f"capped at tau would take over {1 / EULER_EXACT_BELOW:.0f}x the steps)",
+                          TorchcrackWarning, stacklevel=3)
+        if choice.integrator.caps_at_tau and bool((cap < settings.dt_max).any()):
+            warnings.warn(f"euler integrator: dt capped at tau for layers with tau < dt_max = "
+                          f"{settings.dt_max:g} (explicit relaxation is unstable for dt > 2 tau); "
+                          "use run.integrator = 'exact' to step further", TorchcrackWarning, stacklevel=3)
+        if dtype == torch.float32 and settings.cg_tol < FLOAT32_TOL_FLOOR:
+            warnings.warn(f"cg_tol = {settings.cg_tol:g} is below what float32 residuals can reach; "
+                          f"using {FLOAT32_TOL_FLOOR:g} (use dtype = 'float64' for tighter solves)",
+                          TorchcrackWarning, stacklevel=3)
+            settings = dataclasses.replace(settings, cg_tol=FLOAT32_TOL_FLOOR)
+        self.settings = settings
+        self.dt_min = torch.minimum(torch.full_like(cap, settings.dt_min), cap)
+        st = state if state is not None else State.initial(B, N, M, float(settings.dt_max), dtype)
+        if st.C.shape != (B,) or st.u.shape[1] != N or st.alive.shape[1] != M:
+            raise ValueError(f"state has batch {tuple(st.C.shape)}, {st.u.shape[1]} sites, {st.alive.shape[1]} "
+                             f"triangles; the run has {B} layers, {N} sites, {M} triangles")
+        # targets already passed by a given state (a run continued with new settings): C has
+        # reached them, except the one a cascade is still working at
+        done = (targets[None, :-1] < st.C[:, None]) | ((targets[None, :-1] == st.C[:, None]) & ~st.cascade[:, None])
+        self.state = st.set(dt=torch.minimum(st.dt, cap), next_target=done.sum(-1))
+        relax = _continued(handoff, op, layers, settings, state)
+        if relax is None:
+            relax = _Relaxation(op, layers, settings, st.alive, choice, exact, broke_step=st.broke_step,
+                                factor_base=st.factor_base)
+        self.relax = relax
+        self.arange_B = torch.arange(B)
+        self.refreshes_seen = -1             # relax.precond.refreshes when factor_base was last compared
+        # calm steps several at a time (torchcrack.loop.ahead: the same arithmetic), after a direct solve's calm step
+        self.width = width = max(M, 2 * N)
+        runs_ahead = tuning.ahead_steps > 0 and choice.guess_decides and width <= tuning.ahead_max_width
+        self.horizon = ahead.Horizon.start(B * width, tuning.ahead_steps, tuning.ahead_max_width) \
+            if runs_ahead else None
+
+    def accepted(self, st: State, tr: "_Trial", e1, C_try, dt_try, remove, victim, reached, rec) -> State:
+        """The state of every layer as if it accepted its trial (removing ``victim`` where ``remove``);
+        the removals go to the recorder."""
         alive_new, broke_step = st.alive, st.broke_step
-        if any_remove:           # states are never changed in place: copy only what changes
+        if bool(remove.any()):           # states are never changed in place: copy only what changes
             alive_new = st.alive.clone()
             rows = torch.nonzero(remove).flatten()
             alive_new[rows, victim[rows]] = False
             broke_step = broke_step.clone()
             broke_step[rows, victim[rows]] = st.steps[rows] + 1      # the removal order, for a replay
             record_removals(rec, rows, victim, C_try)
-        reached = accept & (C_try == target)
-        cascade_new = remove & (layers.tau == 0)
+        cascade_new = remove & (self.layers.tau == 0)
         # the slope of U feeds the next initial guess; a step that follows a removal
         # carries the jump of U from that removal, which is no rate
         slope_ok = (dt_try > 0) & ~st.broke
@@ -218,81 +255,85 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
             dUdC = (tr.U - st.U) / torch.where(slope_ok, dt_try, 1.0)[:, None, None]
             if not bool(slope_ok.all()):
                 dUdC = torch.where(slope_ok[:, None, None], dUdC, st.dUdC)
-        new = State(
+        return State(
             C=C_try, u=tr.u, w=tr.w, U=tr.U, W=tr.W, dUdC=dUdC, e1=e1, alive=alive_new,
-            dt=torch.where(st.cascade, st.dt, torch.minimum(st.dt * settings.dt_growth, cap)),
+            dt=torch.where(st.cascade, st.dt, torch.minimum(st.dt * self.settings.dt_growth, self.cap)),
             cascade=cascade_new, broke=remove,
             next_target=st.next_target + (reached & ~cascade_new).long(),
             steps=st.steps + 1, rejected=torch.zeros_like(st.rejected),
             first_break=torch.where(remove & torch.isnan(st.first_break), C_try, st.first_break),
             failed=st.failed, broke_step=broke_step, factor_base=st.factor_base,
             # a removal changes K: the guess extrapolated over it cannot pass
-            guess=(tr.kept & ~remove) | (st.steps == 0) | ((st.steps + 1) % tuning.guess_every == 0))
-        rejected_before = st.rejected
-        any_reject = bool(reject.any())
-        retry = choice.locate(st.e1, e1, cand, dt_try, dt_min) if any_reject else None
-        all_accept = bool(accept.all())
-        st = st.select(accept, new)      # the new state itself where every layer accepts (the common case)
-        if any_reject:
-            st = st.set(dt=torch.where(reject, retry, st.dt),
-                        rejected=torch.where(reject, st.rejected + 1, st.rejected))
-        if bool(failed_now.any()):
-            st = st.set(failed=st.failed | failed_now)
-            for b in torch.nonzero(failed_now).flatten().tolist():
-                failures[b] = failure(settings, float(C_try[b]), bool(finite[b]), float(tr.relres[b]))
-        if all_accept or accept.any():
-            energy_now = energy.total(op, e1, alive_new, tr.u, tr.w)
-            if all_accept:       # every row: no gathers (the tensors are new this pass, never changed in place)
-                idx = arange_B
-                pick = lambda x: x
-            else:
-                idx = torch.nonzero(accept).flatten()
-                pick = lambda x: x[idx]
-            rec.rows({
-                "member": idx.numpy().copy(), "step": pick(st.steps).numpy(), "C": pick(C_try).numpy(),
-                "dt": pick(dt_try).numpy(), "energy": pick(energy_now).numpy(),
-                "n_broken": pick(st.n_broken).numpy(), "n_slip": pick(tr.slipping).sum(-1).numpy(),
-                "cg_iters": pick(tr.iterations).numpy(), "rejected": pick(rejected_before).numpy()})
-            snap = reached & ~cascade_new & is_snap[target_index] if bool(reached.any()) else None
-            for b in ([] if snap is None else torch.nonzero(snap).flatten().tolist()):
-                rec.snapshot(b, {"C": np.float64(target_C[int(target_index[b])]), "broken": (~alive_new[b]).numpy(),
-                                 "e1": e1[b].numpy(), "slipping": tr.slipping[b].numpy(),
-                                 "u": tr.u[b].numpy(), "w": tr.w[b].numpy()})
-        relax.update(accept, tr.iterations, remove, victim, st.alive)
-        # the factor preconditioner's refactors: folded changes only in a refresh, so it is
-        # compared once (a continued relaxation's earlier refreshes) and after each refresh
-        refreshes = getattr(relax.precond, "refreshes", None)
-        if refreshes is not None and refreshes != refreshes_seen:
-            refreshes_seen = refreshes
-            if not torch.equal(relax.precond.folded, st.factor_base):
-                st = st.set(factor_base=relax.precond.folded.clone())
-        calm = accept & tr.kept if horizon is not None else None
-        if calm is not None and bool(calm.any()):      # a layer kept its guess: the rest of the test
-            calm &= (n_cand == 0) & ~st.failed & torch.isfinite(targets[st.next_target])
-            if relax.any_slip and not ahead.slips_ahead(settings.slip_iters, width, tuning.ahead_slip_width):
-                calm &= ~tr.slipping.any(-1)
-            E = torch.nonzero(calm).flatten()
-            h = horizon.steps(len(E), width) if E.numel() else 0
-            if h:
-                got = ahead.run_ahead(relax, st, targets[st.next_target], cap, settings.dt_growth, E, h,
-                                      tuning.ahead_slip_width)
-                horizon.update(h, got.taken)
-                if got.rows is not None:
-                    st = got.state
-                    rec.rows(got.rows)
-                    solves += int(got.taken.sum())
-        if progress is not None:
-            progress(st)
+            guess=(tr.kept & ~remove) | (st.steps == 0) | ((st.steps + 1) % self.tuning.guess_every == 0))
 
-    # likely continued next (the next segment of a chunk): hand over what a replay would rebuild
-    handed = Handoff(lattice=lattice, op=op, layers=layers, settings=asked, state=st, relax=relax) if stopped else None
-    finished = ~torch.isfinite(targets[st.next_target])
-    status = [Status(Status.FAILED, failures[b]) if b in failures else
-              Status(Status.FAILED, text="failed: (before this call)") if bool(st.failed[b]) else
-              Status(Status.COMPLETE) if bool(finished[b]) else Status(Status.INCOMPLETE) for b in range(B)]
-    return Result(state=st, status=status, series=mem.series() if mem else None,
-                  snapshots=mem.snapshots() if mem else None,
-                  wall_seconds=time.perf_counter() - t0, solves=solves, failures=failures, handoff=handed)
+    def record(self, rec, st: State, new: State, tr: "_Trial", accept, all_accept: bool, C_try, dt_try,
+               rejected_before, target_index) -> None:
+        """The series rows of the accepted layers (``st``: after the pass) and the snapshots they reached."""
+        energy_now = energy.total(self.op, new.e1, new.alive, tr.u, tr.w)
+        if all_accept:       # every row: no gathers (the tensors are new this pass, never changed in place)
+            idx = self.arange_B
+            pick = lambda x: x
+        else:
+            idx = torch.nonzero(accept).flatten()
+            pick = lambda x: x[idx]
+        rec.rows({
+            "member": idx.numpy().copy(), "step": pick(st.steps).numpy(), "C": pick(C_try).numpy(),
+            "dt": pick(dt_try).numpy(), "energy": pick(energy_now).numpy(),
+            "n_broken": pick(st.n_broken).numpy(), "n_slip": pick(tr.slipping).sum(-1).numpy(),
+            "cg_iters": pick(tr.iterations).numpy(), "rejected": pick(rejected_before).numpy()})
+        reached = accept & (new.next_target > target_index)
+        if not bool(reached.any()):
+            return
+        for b in torch.nonzero(reached & self.is_snap[target_index]).flatten().tolist():
+            rec.snapshot(b, {"C": np.float64(self.target_C[int(target_index[b])]), "broken": (~new.alive[b]).numpy(),
+                             "e1": new.e1[b].numpy(), "slipping": tr.slipping[b].numpy(),
+                             "u": tr.u[b].numpy(), "w": tr.w[b].numpy()})
+
+    def track_refactors(self, st: State) -> State:
+        """``factor_base`` kept equal to the factors' last refactors: they fold removals in only in a
+        refresh, so it is compared once (a continued relaxation's earlier refreshes) and after each."""
+        refreshes = getattr(self.relax.precond, "refreshes", None)
+        if refreshes is not None and refreshes != self.refreshes_seen:
+            self.refreshes_seen = refreshes
+            if not torch.equal(self.relax.precond.folded, st.factor_base):
+                st = st.set(factor_base=self.relax.precond.folded.clone())
+        return st
+
+    def ahead(self, st: State, tr: "_Trial", accept, n_cand, rec) -> tuple[State, int]:
+        """After the pass, the calm layers' next steps taken ahead (:mod:`torchcrack.loop.ahead`):
+        the state after them and how many were taken."""
+        calm = accept & tr.kept if self.horizon is not None else None
+        if calm is None or not bool(calm.any()):
+            return st, 0
+        # a layer kept its guess: the rest of the test
+        calm &= (n_cand == 0) & ~st.failed & torch.isfinite(self.targets[st.next_target])
+        if self.relax.any_slip and not ahead.slips_ahead(self.settings.slip_iters, self.width,
+                                                         self.tuning.ahead_slip_width):
+            calm &= ~tr.slipping.any(-1)
+        E = torch.nonzero(calm).flatten()
+        h = self.horizon.steps(len(E), self.width) if E.numel() else 0
+        if not h:
+            return st, 0
+        got = ahead.run_ahead(self.relax, st, self.targets[st.next_target], self.cap, self.settings.dt_growth,
+                              E, h, self.tuning.ahead_slip_width)
+        self.horizon.update(h, got.taken)
+        if got.rows is None:
+            return st, 0
+        rec.rows(got.rows)
+        return got.state, int(got.taken.sum())
+
+    def result(self, st: State, stopped: bool, failures: dict, solves: int, wall: float, mem) -> Result:
+        # likely continued next (the next segment of a chunk): hand over what a replay would rebuild
+        handed = Handoff(lattice=self.lattice, op=self.op, layers=self.layers, settings=self.asked, state=st,
+                         relax=self.relax) if stopped else None
+        finished = ~torch.isfinite(self.targets[st.next_target])
+        status = [Status(Status.FAILED, failures[b]) if b in failures else
+                  Status(Status.FAILED, text="failed: (before this call)") if bool(st.failed[b]) else
+                  Status(Status.COMPLETE) if bool(finished[b]) else Status(Status.INCOMPLETE)
+                  for b in range(len(finished))]
+        return Result(state=st, status=status, series=mem.series() if mem else None,
+                      snapshots=mem.snapshots() if mem else None, wall_seconds=wall, solves=solves,
+                      failures=failures, handoff=handed)
 
 
 @dataclass(frozen=True)
