@@ -16,6 +16,7 @@ import pytest
 import torch
 
 from torchcrack.run import budget, checkpoint, config, executor, rundir, runfiles, runlock, runstatus
+from torchcrack.base import paths
 from torchcrack.cli import main
 
 from resume_sweep import SWEEP, _files  # noqa: E402
@@ -43,7 +44,7 @@ def _interrupted(root: Path, out: Path, monkeypatch) -> None:
     """The sweep run into out in segments of 40 passes, stopped by a KeyboardInterrupt once chunk 0
     has a checkpoint and its previous one (its second segment is written, its last is not)."""
     monkeypatch.setenv("TORCHCRACK_SEGMENT_PASSES", "40")
-    ck = runfiles.checkpoint_path(out, 0)
+    ck = paths.checkpoint(out, 0)
 
     def interrupt(p):
         if checkpoint.previous_of(ck).exists():
@@ -152,7 +153,7 @@ def test_a_flipped_bit_in_a_checkpoint_is_rejected_and_the_previous_one_taken(sw
     root, whole = sweep
     out = tmp_path / "flip"
     _interrupted(root, out, monkeypatch)
-    ck = runfiles.checkpoint_path(out, 0)
+    ck = paths.checkpoint(out, 0)
     assert ck.exists() and checkpoint.previous_of(ck).exists()
     at, _ = _u_offset(ck)
     raw = bytearray(ck.read_bytes())
@@ -170,7 +171,7 @@ def test_a_checkpoint_of_the_wrong_schema_is_rejected_and_both_bad_restart_the_c
     root, whole = sweep
     out = tmp_path / "schema"
     _interrupted(root, out, monkeypatch)
-    ck = runfiles.checkpoint_path(out, 0)
+    ck = paths.checkpoint(out, 0)
     good = checkpoint.load(ck)
     _replace_with(ck, dict(good, state={k: v for k, v in good["state"].items() if k != "alive"}))
     _replace_with(checkpoint.previous_of(ck), dict(good, state=dict(good["state"], u=good["state"]["u"][:, :-1])))
@@ -188,7 +189,7 @@ def test_a_non_finite_state_fails_its_layer_and_the_run_is_not_complete(sweep, t
     root, whole = sweep
     out = tmp_path / "nan"
     _interrupted(root, out, monkeypatch)
-    ck = runfiles.checkpoint_path(out, 0)
+    ck = paths.checkpoint(out, 0)
     data = checkpoint.load(ck)
     u = data["state"]["u"].clone()
     u[1, 3, 0] = float("nan")

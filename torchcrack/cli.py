@@ -25,6 +25,7 @@ import sys
 import threading
 
 from . import __version__
+from .base import paths
 
 
 class ProgressBar:
@@ -70,8 +71,8 @@ def _cmd_run(args) -> int:
         return 2
     try:
         cfg = config.load(args.config, args.set or []) if args.config is not None else None
-        if cfg is None and args.set and (Path(resume) / "config.toml").exists():
-            cfg = config.load(Path(resume) / "config.toml", args.set)
+        if cfg is None and args.set and paths.config(Path(resume)).exists():
+            cfg = config.load(paths.config(Path(resume)), args.set)
         if cfg is not None:
             est = budget.check(cfg)
             if est.work >= budget.LARGE_WORK and not args.quiet:
@@ -151,14 +152,14 @@ def _summary(out, summary: dict) -> str:
 
 
 def _cmd_stats(args) -> int:
-    from .run import runstats
+    from .run import reader, runstats
     try:
         df = runstats.write(args.run_dir)
     except FileNotFoundError as e:
         print(f"torchcrack: error: {e}", file=sys.stderr)
         return 2
     print(runstats.summary(df))
-    print(f"{runstats.run_dir_of(args.run_dir)}: stats.csv ({len(df)} snapshots), stats.png")
+    print(f"{reader.run_dir_of(args.run_dir)}: stats.csv ({len(df)} snapshots), stats.png")
     return 0
 
 

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..base import atomic
+from ..base import atomic, paths
 from . import imagestats
 
 MEAN_DIFF = ("domokos_n", "domokos_n_star", "domokos_v", "T_fraction")
@@ -91,7 +91,7 @@ def expand(paths) -> tuple[list[Path], list[str]]:
 
 
 def _dataset_root(path: Path) -> Path | None:
-    for root in (path, path / "dataset"):
+    for root in (path, paths.dataset(path)):
         if (root / "metadata.parquet").exists() or (root / "metadata.jsonl").exists():
             return root
     return None

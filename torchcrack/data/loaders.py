@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from ..base import paths
 from .statistics import SCALARS
 
 PARAMETERS = ("mu", "tau", "Cs")
@@ -31,10 +32,10 @@ def dataset_dir(path: str | Path) -> Path:
     """The dataset folder of ``path``: ``path`` itself when it holds a metadata table, else
     ``path/dataset`` when that does (a run directory); FileNotFoundError in one line otherwise."""
     root = Path(path)
-    for d in (root, root / "dataset"):
+    for d in (root, paths.dataset(root)):
         if any((d / t).is_file() for t in TABLES):
             return d
-    if (root / "dataset").is_dir() or (root / ".rows").is_dir():
+    if paths.dataset(root).is_dir() or (root / ".rows").is_dir():
         raise FileNotFoundError(f"{str(root)!r} holds a dataset without its metadata table: the run has not "
                                 f"finished (`torchcrack run --resume` it)")
     raise FileNotFoundError(f"{str(root)!r} is neither a dataset folder (with metadata.parquet) nor a run "
@@ -79,7 +80,7 @@ def _series_table(root: Path):
     import pandas as pd
     if (root / "series.parquet").exists():
         return pd.read_parquet(root / "series.parquet")
-    return pd.read_csv(root / "series.csv")
+    return pd.read_csv(paths.series(root))
 
 
 class CrackDataset(torch.utils.data.Dataset):

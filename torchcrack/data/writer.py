@@ -39,7 +39,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..base import atomic, rules
+from ..base import atomic, paths, rules
 from . import raster, splits as splits_mod, statistics
 from ..model.lattice import Lattice
 
@@ -210,7 +210,7 @@ def finalize(out: Path, cfg, members: list[dict], results: dict, complete: bool,
     """
     import pandas as pd
     from . import card as card_mod, datastats
-    root = Path(out) / "dataset"
+    root = paths.dataset(Path(out))
     root.mkdir(parents=True, exist_ok=True)
     rows = read_rows(root)
     moments_ = [r.pop("_moments", {}) for r in rows]
@@ -225,7 +225,7 @@ def finalize(out: Path, cfg, members: list[dict], results: dict, complete: bool,
     arrow = have_pyarrow()
     write_series(Path(out), root, arrow)
     if config_text:
-        with atomic.replace(root / "config.toml") as f:
+        with atomic.replace(paths.config(root)) as f:
             f.write(config_text)
     status = "complete" if complete and len(rows) == len(members) * max(1, len(cfg.run.snapshots)) else "incomplete"
     if len(meta):
@@ -240,7 +240,7 @@ def finalize(out: Path, cfg, members: list[dict], results: dict, complete: bool,
         json.dump(stats, f, indent=1)
     # the data's size: every file but the card and the config copy (whose executor keys may differ
     # between two runs of the same samples)
-    files = [p for p in root.rglob("*") if p.is_file() and p.name not in ("README.md", "config.toml")
+    files = [p for p in root.rglob("*") if p.is_file() and p.name not in ("README.md", paths.CONFIG)
              and not p.name.endswith(".tmp")]
     stat = [p.stat() for p in files]
     size = (len(files), sum(st.st_size for st in stat), sum(getattr(st, "st_blocks", 0) * 512 for st in stat))
@@ -296,11 +296,11 @@ def write_series(out: Path, root: Path, arrow: bool) -> None:
     """The run's series.csv as ``root/series.parquet`` (or a CSV copy without pyarrow), streamed in
     blocks so that memory stays flat in the rows. Only a run that has ended has series.csv; an
     interrupted one's rows are in its parts until it completes, and its dataset has no series yet."""
-    src = out / "series.csv"
+    src = paths.series(out)
     if not src.exists():
         return
     if not arrow:
-        with open(src, "rb") as i, atomic.replace(root / "series.csv", "wb") as o:
+        with open(src, "rb") as i, atomic.replace(paths.series(root), "wb") as o:
             shutil.copyfileobj(i, o)
         return
     import pyarrow as pa

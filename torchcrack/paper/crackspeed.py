@@ -155,15 +155,9 @@ def layer_speed(bs: list[Branch]) -> float:
 
 def from_run(run_dir: str | Path, member: int, **kw) -> list[Branch]:
     """Branches of one member of a run directory (needs its lattice and ``removals/m###.npz``)."""
-    run_dir = Path(run_dir)
-    import csv
-    seed = next(int(r["seed"]) for r in csv.DictReader(open(run_dir / "members.csv")) if int(r["member"]) == member)
-    lat_file = run_dir / f"lattice_seed{seed}.npz"
-    lat = np.load(lat_file if lat_file.exists() else run_dir / "lattice.npz")
-    rem = np.load(run_dir / "removals" / f"m{member:03d}.npz")
-    import tomllib
-    la = tomllib.loads((run_dir / "config.toml").read_text())["lattice"]
-    return of_removals(lat, rem, la["L"] / la["n"], **kw)
+    from ..run.reader import Run
+    run = Run.read(run_dir)
+    return of_removals(run.lattice(run.member(member)["seed"]), run.removals(member), run.spacing, **kw)
 
 
 def of_removals(lat, rem, spacing: float, **kw) -> list[Branch]:

@@ -14,9 +14,8 @@ that the whole set runs in a few minutes; the figures are then of the reduced ru
 """
 from __future__ import annotations
 
-import csv
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -25,7 +24,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..base import atomic
+from ..base import paths
 from ..run import config as config_mod, rundir, scenes
+from ..run.reader import Run
 from . import crackspeed, theory
 from ..data import render
 
@@ -74,15 +75,15 @@ def ensure_run(spec: RunSpec, root: Path, quick: bool, overrides: tuple[str, ...
     executes (:data:`torchcrack.run.rundir.HOW_KEYS`, which a resume may change too)."""
     cfg = resolve(spec, quick, overrides)
     d = root / spec.name
-    if (d / "manifest.json").exists():
+    if paths.manifest(d).exists():
         # read back through load(): keys added to the config since the run was made take their
         # defaults on both sides, so a run stays reusable across versions that only add keys
         try:
-            manifest = json.loads((d / "manifest.json").read_text())
+            manifest = json.loads(paths.manifest(d).read_text())
         except json.JSONDecodeError:
             manifest = {}
         try:
-            diff = rundir.config_diff(config_mod.load(d / "config.toml"), cfg, manifest)
+            diff = rundir.config_diff(config_mod.load(paths.config(d)), cfg, manifest)
         except config_mod.ConfigError:
             diff = ["config.toml (unreadable)"]
         status = manifest.get("status")
@@ -98,61 +99,6 @@ def ensure_run(spec: RunSpec, root: Path, quick: bool, overrides: tuple[str, ...
 
 
 # ----------------------------------------------------------------------------- reading runs
-
-@dataclass(frozen=True)
-class Run:
-    """A finished run directory, read back: members (list of dicts), series (dict of arrays).
-
-    Its lattice, snapshot and removal files are read once, when first asked for, and kept
-    (the figures' helpers ask for the same member's files several times).
-    """
-    path: Path
-    cfg: dict
-    members: list[dict]
-    series: dict[str, np.ndarray]
-    _files: dict = field(default_factory=dict, repr=False, compare=False)
-
-    @classmethod
-    def read(cls, path: Path) -> "Run":
-        import tomllib
-        members = [dict(r) for r in csv.DictReader(open(path / "members.csv"))]
-        for m in members:
-            for k in ("mu", "tau", "Cs", "first_break_C"):
-                m[k] = float(m[k])
-            for k in ("member", "seed", "n_broken_final"):
-                m[k] = int(m[k])
-        rows = np.genfromtxt(path / "series.csv", delimiter=",", names=True)
-        series = {k: np.atleast_1d(rows[k]) for k in rows.dtype.names}
-        return cls(path, tomllib.loads((path / "config.toml").read_text()), members, series)
-
-    def _npz(self, path: Path) -> dict[str, np.ndarray]:
-        if path not in self._files:
-            with np.load(path) as z:
-                self._files[path] = {k: z[k] for k in z.files}
-        return self._files[path]
-
-    def lattice(self, seed: int) -> dict[str, np.ndarray]:
-        f = self.path / f"lattice_seed{seed}.npz"
-        return self._npz(f if f.exists() else self.path / "lattice.npz")
-
-    def snapshot(self, member: int) -> dict[str, np.ndarray]:
-        return self._npz(self.path / "snapshots" / f"m{member:03d}.npz")
-
-    def removals(self, member: int) -> dict[str, np.ndarray]:
-        """removals/m###.npz: triangle (K,) and C (K,) of each removal, in order."""
-        return self._npz(self.path / "removals" / f"m{member:03d}.npz")
-
-    def where(self, **kw) -> list[dict]:
-        return [m for m in self.members if all(np.isclose(m[k], v) for k, v in kw.items())]
-
-    def curve(self, member: int, column: str) -> tuple[np.ndarray, np.ndarray]:
-        s = self.series["member"] == member
-        return self.series["C"][s], self.series[column][s]
-
-    @property
-    def spacing(self) -> float:
-        return self.cfg["lattice"]["L"] / self.cfg["lattice"]["n"]
-
 
 class _Lat:
     """The Lattice attributes torchcrack.statistics needs, from a lattice.npz and the run's [lattice] table."""
@@ -599,13 +545,13 @@ def make(out: str | Path = "runs/figures", quick: bool = False, only: list[str] 
         specs, draw = FIGURES[n]
         runs = {}
         for s in specs:
-            if s.optional and not quick and not (out / "runs" / s.name / "manifest.json").exists():
+            if s.optional and not quick and not paths.manifest(out / "runs" / s.name).exists():
                 log(f"{n}: skipping optional run {s.name}; make it with torchcrack run configs/paper/{s.config} "
                     f"--out {out / 'runs' / s.name} " + " ".join(f"--set {o}" for o in s.overrides + tuple(overrides)))
                 continue
             runs[s.name] = Run.read(ensure_run(s, out / "runs", quick, tuple(overrides), log))
         summary[n] = dict(draw(runs, out), quick=quick, overrides=list(overrides),
-                          wall_seconds={k: json.loads((out / "runs" / k / "manifest.json").read_text())
+                          wall_seconds={k: json.loads(paths.manifest(out / "runs" / k).read_text())
                                         ["wall_seconds"] for k in runs})
         log(f"{n}: {', '.join(summary[n]['images'])}")
         with atomic.replace(summary_path) as f:

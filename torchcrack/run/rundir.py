@@ -1,26 +1,8 @@
 """A whole run from a config into a run directory: the library calls behind ``torchcrack run``.
 
-Layout of a run directory (written by torchcrack.run.runfiles; every file atomically but the
-series parts, which are appended and cut back to their checkpointed length on resume):
-  config.toml            resolved config, every default filled in
-  manifest.json          versions, start/end time, wall seconds, layers, chunks (total, done),
-                         writer (pid, host), heartbeat, status (``running`` -> ``complete`` |
-                         ``failed`` | ``interrupted``, with the error), resumes
-  run.lock               the live writer's pid, host, process start and heartbeat (torchcrack.run.runlock)
-  lattice.npz            points (N,2), triangles (M,3), tri_area (M,), site_area (N,), min_quality
-                         (with a sweep over seeds, one lattice_seed{S}.npz per seed as well)
-  members.csv            member, mu, tau, Cs, seed, status, first_break_C, n_broken_final
-                         (rewritten as each chunk finishes; ``pending`` until then)
-  series.csv             member, step, C, dt, energy, n_broken, n_slip, cg_iters, rejected, sorted by
-                         (member, step) when the run ends; until then series.part<chunk>.csv
-  snapshots/m{member:03d}.npz   C (S,), broken (S,M), e1 (S,M), slipping (S,N), u (S,N,2), w (S,N,2)
-  removals/m{member:03d}.npz    triangle (R,), C (R,): every removed triangle in the order of removal
-  images/m{member:03d}_C{C:07.3f}.png   each snapshot drawn as in the paper's Fig. 7
-  dataset/               masks, fields, metadata, series, overview and card (torchcrack.data.writer;
-                         ``[dataset] write = false`` turns it off); manifest.json's ``dataset``
-                         says ``incomplete`` until the run has finished and the tables are written
-  checkpoints/chunk{k:03d}.pt   the chunk's last checkpoint (+ .prev; one that fails its digest or
-                         schema set aside as .rejected, noted in the manifest), removed when the run completes
+A run directory's files are written by torchcrack.run.runfiles (every file atomically but the
+series parts, which are appended and cut back to their checkpointed length on resume); their paths
+are torchcrack.base.paths', what each holds is docs/rundir.md's, and torchcrack.run.reader reads them.
 
 The sweep is cut into chunks (torchcrack.run.chunk); each runs in segments of about
 ``checkpoint_seconds`` on an executor (torchcrack.run.executor); after each segment this
@@ -46,7 +28,7 @@ import numpy as np
 import torch
 
 from ..base.version import __version__
-from ..base import atomic, faults
+from ..base import atomic, faults, paths
 from . import budget, checkpoint, chunk as chunk_mod, config as config_mod, executor as executor_mod, runfiles, runlock
 from ..data import writer as dataset
 from .chunk import Chunk
@@ -169,9 +151,9 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
             raise FileExistsError(_occupied(out))
         for d in [out, *sorted(p for p in out.rglob("*") if p.is_dir())]:
             atomic.remove_stale_temporaries(d)       # what a kill before the manifest left
-        for d in ("snapshots", "removals", "checkpoints") + (("images",) if cfg.run.images else ()):
+        for d in (paths.SNAPSHOTS, paths.REMOVALS, paths.CHECKPOINTS) + ((paths.IMAGES,) if cfg.run.images else ()):
             (out / d).mkdir(exist_ok=True)
-        with atomic.replace(out / "config.toml", before_rename=lock.check) as f:
+        with atomic.replace(paths.config(out), before_rename=lock.check) as f:
             f.write(config_mod.to_toml(cfg))
         manifest = runfiles.Manifest(out, dict(
             torchcrack=__version__, torch=torch.__version__, numpy=np.__version__,
@@ -191,7 +173,7 @@ def run(cfg: config_mod.Config, out: str | Path | None = None, *,
 
 # what a run directory may hold before its manifest: a kill between the lock and the manifest
 # leaves these (the lock, the resolved config, empty folders, temporary files), nothing of value
-_BEFORE_MANIFEST = {runlock.NAME, "config.toml"}
+_BEFORE_MANIFEST = {paths.LOCK, paths.CONFIG}
 
 
 def vacant(out: str | Path) -> bool:
@@ -218,7 +200,7 @@ def manifest_of(out: str | Path) -> dict | None:
     it is unreadable or not a run's."""
     out = Path(out)
     try:
-        data = json.loads((out / "manifest.json").read_text())
+        data = json.loads(paths.manifest(out).read_text())
     except FileNotFoundError:
         return None
     except (OSError, ValueError) as e:          # a folder, not UTF-8, not JSON
@@ -249,7 +231,7 @@ def _occupied(out: Path) -> str:
     if finished(man):
         grow = ""
         try:
-            if config_mod.load(out / "config.toml").sweep.samples >= 1:
+            if config_mod.load(paths.config(out)).sweep.samples >= 1:
                 grow = (f", or grow its random design in place: `torchcrack run --resume {out} "
                         f"--set sweep.samples=N`")
         except config_mod.ConfigError:
@@ -341,13 +323,13 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
             raise NotARunError(f"{str(out)!r} is not a run directory (no manifest.json, and files that are "
                               f"not a run's)")
         if cfg is None:
-            if not (out / "config.toml").exists():
+            if not paths.config(out).exists():
                 raise NotARunError(f"{str(out)!r} holds no run yet: start it with `torchcrack run CONFIG "
                                   f"--out {out} --resume`")
-            cfg = config_mod.load(out / "config.toml")
+            cfg = config_mod.load(paths.config(out))
         return run(cfg, out, progress=progress)
     try:
-        stored = config_mod.load(out / "config.toml")
+        stored = config_mod.load(paths.config(out))
         old = {k: v for k, v in AUTO_KEYS.items() if not getattr(stored.run, k)}
         stored = dataclasses.replace(stored, run=dataclasses.replace(stored.run, **old)) if old else stored
     except config_mod.ConfigError as e:
@@ -383,13 +365,13 @@ def resume(out: str | Path, cfg: config_mod.Config | None = None, *,
         if finished(data) and layers == data.get("layers"):
             return out
         if layers != data.get("layers"):  # a design grown: its config first, then the stage it adds
-            with atomic.replace(out / "config.toml", before_rename=lock.check) as f:
+            with atomic.replace(paths.config(out), before_rename=lock.check) as f:
                 f.write(config_mod.to_toml(stored))
             data["stages"] = plan_stages(data, layers)
         # every folder: the dataset's rows, masks and fields are written atomically too
         for d in [out, *sorted(p for p in out.rglob("*") if p.is_dir())]:
             atomic.remove_stale_temporaries(d)
-        for d in ("snapshots", "removals", "checkpoints") + (("images",) if stored.run.images else ()):
+        for d in (paths.SNAPSHOTS, paths.REMOVALS, paths.CHECKPOINTS) + ((paths.IMAGES,) if stored.run.images else ()):
             (out / d).mkdir(exist_ok=True)
         note = dict(at=_now(), pid=os.getpid(), host=runlock.host(), previous_status=data.get("status"),
                     previous_wall_seconds=data.get("wall_seconds"))
@@ -429,7 +411,7 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
             results.update({m["member"]: final[m["member"]] for m in c.members})
             continue
         ck = _checkpoint(out, c, cfg, manifest, *sizes[c.seed])
-        part = runfiles.series_part(out, c.index)
+        part = paths.series_part(out, c.index)
         if ck is not None and ck["done"]:
             results.update(ck["results"])
             continue
@@ -466,9 +448,9 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
             for seed in reversed(seeds):
                 lat = snaps.lattice(seed)
                 if seed == seeds[0]:
-                    runfiles.save_lattice(out / "lattice.npz", lat)
+                    runfiles.save_lattice(paths.lattice(out, seed, seed), lat)
                 if len(seeds) > 1:
-                    runfiles.save_lattice(out / f"lattice_seed{seed}.npz", lat)
+                    runfiles.save_lattice(paths.lattice_seed(out, seed), lat)
             runfiles.write_members(out, members, results)
             # at most ex.capacity chunks in flight, so that each keeps its process (and its factors)
             waiting = list(ckpts)
@@ -514,15 +496,15 @@ def _drive(cfg: config_mod.Config, out: Path, manifest: runfiles.Manifest, lock:
                 raise interrupt
             sig.raise_if_got()
         lock.check()                    # the finishing writes below are this writer's only
-        runfiles.merge_series([runfiles.series_part(out, c.index) for c in chunks if runfiles.series_part(out, c.index).exists()],
-                      out / "series.csv")
+        runfiles.merge_series([paths.series_part(out, c.index) for c in chunks if paths.series_part(out, c.index).exists()],
+                      paths.series(out))
         failed = sorted(m for m, r in results.items() if not Status.parse(r["status"]).complete)
         for c in chunks:                 # the checkpoints, their .prev and any set aside (the manifest notes why)
-            ck = runfiles.checkpoint_path(out, c.index)
+            ck = paths.checkpoint(out, c.index)
             for p in (ck, checkpoint.previous_of(ck)):
                 p.unlink(missing_ok=True)
                 p.with_name(p.name + ".rejected").unlink(missing_ok=True)
-        (out / "checkpoints").rmdir()
+        (out / paths.CHECKPOINTS).rmdir()
         # written by _finish, after the dataset's tables: a kill while they are written must not
         # leave a manifest that says "complete" beside a half-written dataset
         ended = dict(status="complete" if not failed else "failed",
@@ -610,7 +592,7 @@ def _checkpoint(out: Path, c: Chunk, cfg: config_mod.Config, manifest: runfiles.
     """The chunk's checkpoint that passes its digest and schema (the last, else ``.prev``), or None
     (the chunk starts from the beginning). A rejected file is set aside as ``<name>.rejected``
     (until the run completes) and the manifest notes it, and what was done instead."""
-    path = runfiles.checkpoint_path(out, c.index)
+    path = paths.checkpoint(out, c.index)
     ck, rejected = checkpoint.load_checked(path, [m["member"] for m in c.members], sites=sites,
                                            triangles=triangles, dtype=cfg.run.settings().torch_dtype)
     for p, reason in rejected:
@@ -633,7 +615,7 @@ def _record(out: Path, c: Chunk, res: dict, snaps: runfiles.Snapshots, finished:
     ``finished``: the chunk's :func:`chunk.results` when its last segment, else None. ``guard``
     (the lock's check) runs first and again before the checkpoint's rename."""
     guard()
-    part = runfiles.series_part(out, c.index)
+    part = paths.series_part(out, c.index)
     rows, shots, removed = res.pop("rows"), res.pop("snapshots"), res.pop("removals")
     res["series_bytes"] = runfiles.append_rows(part, c, rows)
     faults.point("rows-written")
@@ -645,5 +627,5 @@ def _record(out: Path, c: Chunk, res: dict, snaps: runfiles.Snapshots, finished:
     if finished is not None:         # a finished chunk keeps its results, not its state
         payload = dict(chunk=res["chunk"], done=True, status=res["status"], members=res["members"],
                        series_bytes=res["series_bytes"], segment=res["segment"], results=finished)
-    checkpoint.save(runfiles.checkpoint_path(out, c.index), payload, guard=guard)
+    checkpoint.save(paths.checkpoint(out, c.index), payload, guard=guard)
     faults.point("checkpoint-saved")

@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..base import atomic, tables
+from ..base import atomic, paths, tables
 from . import config as config_mod
 from ..data import writer as dataset, render
 from .chunk import Chunk, lattice_of
@@ -26,16 +26,11 @@ from ..loop.recorder import SERIES_COLUMNS
 MEMBER_COLUMNS = ("member", "mu", "tau", "Cs", "seed", "status", "first_break_C", "n_broken_final")
 
 
-def lattice_path(out: Path, seed: int, first_seed: int) -> Path:
-    """The lattice file of ``seed``: lattice.npz for the first seed, else lattice_seed{S}.npz."""
-    return out / ("lattice.npz" if seed == first_seed else f"lattice_seed{seed}.npz")
-
-
 def lattice_sizes(out: Path, seed: int, first_seed: int) -> tuple[int | None, int | None]:
     """(sites, triangles) of seed's lattice as the run wrote it; (None, None) where its file is
     missing or unreadable (a run killed before writing it has no checkpoint either)."""
     try:
-        with np.load(lattice_path(out, seed, first_seed)) as z:
+        with np.load(paths.lattice(out, seed, first_seed)) as z:
             return int(z["points"].shape[0]), int(z["triangles"].shape[0])
     except (OSError, KeyError, ValueError, EOFError):
         return None, None
@@ -68,7 +63,7 @@ class Manifest:
         with self.mutex:
             self.data.update(changes)
             self.data["wall_seconds"] = self.elapsed()
-            with atomic.replace(self.out / "manifest.json", before_rename=self.guard) as f:
+            with atomic.replace(paths.manifest(self.out), before_rename=self.guard) as f:
                 json.dump(self.data, f, indent=2)
 
     def note(self, **what) -> None:
@@ -105,14 +100,14 @@ class Snapshots:
             if self.splits is None:
                 from ..data.splits import of_config
                 self.splits = of_config(self.cfg)       # from root_seed, index and parameters alone
-            self.writers[seed] = dataset.Writer(self.out / "dataset", lat, ds.resolution, ds.fields,
+            self.writers[seed] = dataset.Writer(paths.dataset(self.out), lat, ds.resolution, ds.fields,
                                                 ds.min_triangles, len(self.cfg.run.snapshots),
                                                 split_of=lambda m: self.splits[m["member"]])
         return self.writers[seed]
 
     def write(self, m: dict, data: dict) -> None:
         j = self.order.index(float(data["C"]))     # which snapshot: a resumed run rewrites from here
-        path = self.out / "snapshots" / f"m{m['member']:03d}.npz"
+        path = paths.snapshot(self.out, m['member'])
         before = []
         if j and path.exists():
             with np.load(path) as old:
@@ -126,19 +121,11 @@ class Snapshots:
             title = (f"member {m['member']}: C = {C:.3f}   mu = {m['mu']:g}, tau = {m['tau']:g}, "
                      f"Cs = {m['Cs']:g}, L = {lat.params['L']:.4g}, n = {lat.params['n']}, "
                      f"broken = {int(data['broken'].sum())}")
-            with atomic.replace(self.out / "images" / f"m{m['member']:03d}_C{C:07.3f}.png", "wb") as f:
+            with atomic.replace(paths.image(self.out, m['member'], C), "wb") as f:
                 render.snapshot_figure(lat.points, lat.triangles, data["broken"], data["e1"],
                                        data["slipping"], title).savefig(f, format="png")
         if self.data:                   # sample j of the member: a resumed run writes it again, the same
             self._writer(m["seed"]).add(m, j, data)
-
-
-def series_part(out: Path, k: int) -> Path:
-    return out / f"series.part{k}.csv"
-
-
-def checkpoint_path(out: Path, k: int) -> Path:
-    return out / "checkpoints" / f"chunk{k:03d}.pt"
 
 
 def append_rows(path: Path, chunk: Chunk, t: dict) -> int:
@@ -201,7 +188,7 @@ def read_results(out: Path) -> dict[int, dict]:
     """The finished layers of members.csv (status not ``pending``): member -> status,
     first_break_C, n_broken_final, as :func:`write_members` wrote them; {} without a readable table."""
     try:
-        with open(out / "members.csv", newline="") as f:
+        with open(paths.members(out), newline="") as f:
             return {int(r["member"]): dict(status=r["status"], first_break_C=float(r["first_break_C"]),
                                            n_broken_final=int(r["n_broken_final"]))
                     for r in csv.DictReader(f) if r["status"] != "pending"}
@@ -210,7 +197,7 @@ def read_results(out: Path) -> dict[int, dict]:
 
 
 def write_members(out: Path, members: list[dict], results: dict[int, dict]) -> None:
-    with atomic.replace(out / "members.csv") as f:
+    with atomic.replace(paths.members(out)) as f:
         w = csv.writer(f)
         w.writerow(MEMBER_COLUMNS)
         for m in members:
@@ -232,7 +219,7 @@ def write_removals(out: Path, chunk: Chunk, removed: dict, n_broken: np.ndarray)
     for b in np.unique(local).tolist():
         mine = local == b
         keep = int(n_broken[b]) - int(mine.sum())
-        path = out / "removals" / f"m{chunk.members[b]['member']:03d}.npz"
+        path = paths.removals(out, chunk.members[b]['member'])
         t0, c0 = np.zeros(0, np.int64), np.zeros(0, np.float64)
         if keep and path.exists():
             with np.load(path) as old:

@@ -37,9 +37,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from ..base import atomic
+from ..base import atomic, paths
 
-NAME = "run.lock"
+NAME = paths.LOCK
 BEAT_SECONDS = 10.0
 STALE_AFTER = 120.0
 IDENTITY = ("pid", "host", "started")        # what tells one writer's lock from another's

@@ -17,39 +17,28 @@ from pathlib import Path
 
 import numpy as np
 
-from ..base import atomic
+from ..base import atomic, paths
 from . import config as config_mod
+from .reader import read_members, run_dir_of
 from ..data import design, statistics
 
 PLOTTED = ("n_cells", "area_mean", "area_cv", "crack_length", "crack_area_fraction", "slipping_fraction",
            "sticky_area", "n_junctions", "T_fraction", "junction_degree", "domokos_n", "domokos_v")
 
 
-def run_dir_of(path: str | Path) -> Path:
-    """The run directory of ``path`` (itself, or the parent of its ``dataset/``); FileNotFoundError
-    in one line when it is neither."""
-    p = Path(path)
-    for run in (p,) + ((p.parent,) if p.name == "dataset" and p.is_dir() else ()):
-        if (run / "config.toml").is_file() and (run / "manifest.json").is_file():
-            return run
-    raise FileNotFoundError(f"{str(p)!r} is not a run directory (config.toml and manifest.json) nor its dataset/")
-
-
 def compute(run_dir: str | Path):
     """Statistics of every snapshot of the run at ``run_dir`` as a pandas DataFrame (stats.csv's rows)."""
-    import csv
-
     import pandas as pd
     from .chunk import lattice_of
     run = run_dir_of(run_dir)
-    cfg = config_mod.load(run / "config.toml")
+    cfg = config_mod.load(paths.config(run))
     members = cfg.members()
     status = {}
-    if (run / "members.csv").exists():
-        status = {int(r["member"]): r["status"] for r in csv.DictReader(open(run / "members.csv"))}
+    if paths.members(run).exists():
+        status = {int(r["member"]): r["status"] for r in read_members(run, typed=False)}
     lattices, rows = {}, []
     for m in members:
-        path = run / "snapshots" / f"m{m['member']:03d}.npz"
+        path = paths.snapshot(run, m['member'])
         if not path.exists():
             continue
         if m["seed"] not in lattices:

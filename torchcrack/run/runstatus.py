@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..base import paths
 from . import runlock
 from ..loop.settings import Status
 
@@ -50,16 +51,16 @@ def read(run_dir: str | Path, stale_after: float | None = None) -> RunStatus:
     (one line) when its manifest or members table is not a run's."""
     run_dir = Path(run_dir)
     try:
-        man = json.loads((run_dir / "manifest.json").read_bytes())
+        man = json.loads(paths.manifest(run_dir).read_bytes())
     except (ValueError, UnicodeDecodeError, IsADirectoryError) as e:
         raise ValueError(f"its manifest.json is unreadable ({type(e).__name__})") from None
     if not isinstance(man, dict):
         raise ValueError("its manifest.json is not a run's (not a JSON object)")
     chunks = man.get("chunks") if isinstance(man.get("chunks"), dict) else {}
     done_layers, failed = 0, []
-    if (run_dir / "members.csv").exists():
+    if paths.members(run_dir).exists():
         try:
-            with open(run_dir / "members.csv", newline="") as f:
+            with open(paths.members(run_dir), newline="") as f:
                 for r in csv.DictReader(f):
                     status = Status.parse(r["status"])
                     if status.kind != Status.PENDING:
