@@ -6,7 +6,7 @@ import pytest
 from matplotlib.image import imread
 
 from torchcrack import cli
-from torchcrack.paper import figures
+from torchcrack.paper import figures, measures
 from torchcrack.run import rundir
 
 EXPECTED = {
@@ -72,14 +72,14 @@ def test_crack_angles_see_lattice_directions():
     c = lat.points[lat.triangles].mean(1)
     row = np.abs(c[:, 1] - np.median(c[:, 1])) < 0.3            # one row of triangles: a crack along 0 degrees
     diag = np.abs((c[:, 1] - 5) - np.tan(np.radians(60)) * (c[:, 0] - 5)) < 0.3   # one along 60 degrees
-    ang = figures.crack_angles(lat.points, lat.triangles, row | diag, 0.5)
-    assert figures.hexatic(ang) > 0.8
+    ang = measures.crack_angles(lat.points, lat.triangles, row | diag, 0.5)
+    assert measures.hexatic(ang) > 0.8
     near = np.minimum.reduce([np.abs(ang - a) for a in (0, 60, 120, 180)])
     assert np.mean(near < 5) > 0.6                               # all but the crossing
     # a circular crack on the same regular lattice: directions all round, not the lattice's
     r = np.hypot(c[:, 0] - 5, c[:, 1] - 5)
-    ring = figures.crack_angles(lat.points, lat.triangles, np.abs(r - 3.5) < 0.3, 0.5)
-    assert len(ring) > 20 and figures.hexatic(ring) < 0.3
+    ring = measures.crack_angles(lat.points, lat.triangles, np.abs(r - 3.5) < 0.3, 0.5)
+    assert len(ring) > 20 and measures.hexatic(ring) < 0.3
     assert np.histogram(ring, bins=6, range=(0, 180))[0].min() > 0
 
 
