@@ -34,15 +34,15 @@ long run on a small lattice) runs ahead too: ``benchmarks/long_run.py`` (n = 10 
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from ..model import breaking, energy, relaxation
-from ..model.operator import K2, KAPPA, columns
+from ..model import breaking, energy, relaxation, slip
+from ..model.operator import K2, columns, rhs_of
 from ..model.state import State
+from . import trial
 
 H_MIN, H_MAX = 2, 256      # steps per call (the default of Tuning.ahead_steps; 0: the loop never runs ahead)
 START_ENTRIES = 1 << 14    # the first call's h: as many steps as this many entries hold (a cheap miss)
@@ -152,15 +152,14 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
         np.add(Cn, dtn, out=Cj[j])
         np.subtract(Cj[j], Cn, out=dtj[j])
         fits[j] = (Cj[j] < tgtn) & (dtj[j] > 0)
-        dtn = np.minimum(dtn * growth, capn, out=dt_state[j])
+        dtn = dt_state[j] = trial.grow(dtn, growth, capn)
         Cn = Cj[j]
     dts = torch.from_numpy(dtj)                                                     # (h, e)
     tau = lay.tau[E].expand(h, e)
     phi = relaxation.factor(dts, tau, relax.choice.integrator)
     if relax.exact is not None:
-        phi = torch.where(relax.exact[E], relaxation.factor(dts, tau, "exact"), phi)
-    ones = (phi == 1).numpy()
-    any_one, phi = bool(ones.any()), phi.numpy()
+        phi = torch.where(relax.exact[E], relaxation.factor(dts, tau, relaxation.EXACT), phi)
+    ones, phi = (phi == 1).numpy(), phi.numpy()
     # U, its slope, u and w in the solver's column layout (2N, e), step j into slice j of an
     # (h, 2N, e) buffer (elementwise operations round the same in any layout); the products then
     # take the (2N, h e) block of columns, one copy per quantity
@@ -171,20 +170,15 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
     nU, ndU, nu, nw, nW = (x.numpy() for x in (XU, XdU, Xu, Xw, XW))
     nW[0] = Wc
     slips = np.zeros((h, e), dtype=np.int64)          # sites slipping at each step, per layer
-    tmp = np.empty_like(Uc)
     proj = _Projection(relax, E) if relax.any_slip else None
     for j in range(h):
         d, p = dtj[j], phi[j]
-        x0 = np.add(Uc, np.multiply(d, dUc, out=tmp), out=nU[j])                   # U + dt dU/dC
-        dUc = np.divide(np.subtract(x0, Uc, out=tmp), d, out=ndU[j])               # (U' - U) / dt
-        uc = np.add(uc, np.multiply(p, np.subtract(x0, uc, out=tmp), out=tmp), out=nu[j])   # relaxation.relax
-        if any_one:
-            np.copyto(uc, x0, where=ones[j])
+        x0 = nU[j] = trial.extrapolate(Uc, dUc, d)
+        dUc = ndU[j] = trial.slope(x0, Uc, d)
+        uc = nu[j] = relaxation.relax(uc, x0, p, ones[j])
         if proj is not None:
             Wc = proj(x0, Wc, nW[j + 1], slips[j])                                  # slip.project
-            wc = np.add(wc, np.multiply(p, np.subtract(Wc, wc, out=tmp), out=tmp), out=nw[j])
-            if any_one:
-                np.copyto(wc, Wc, where=ones[j])
+            wc = nw[j] = relaxation.relax(wc, Wc, p, ones[j])
         else:
             nw[j] = wc
             nW[j + 1] = Wc
@@ -195,7 +189,7 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
     # everything else once, over the h e columns (column j e + i: layer E[i] at its step j + 1)
     rows = E.repeat(h)
     Cst = Cj.reshape(-1)
-    b = op.spring[:, :, None] * XW[:h].permute(1, 0, 2) - Cst.reshape(1, h, e) * relax.load[:, E][:, None, :]  # op.rhs
+    b = rhs_of(op.spring[:, :, None], XW[:h].permute(1, 0, 2), Cst.reshape(1, h, e), relax.load[:, E][:, None, :])
     b = b.reshape(2 * N, hE)
     alive = st.alive[E]
     everything = torch.arange(hE)
@@ -231,10 +225,10 @@ def run_ahead(relax, st: State, target: torch.Tensor, cap: torch.Tensor, growth:
     step = (st.steps[E][None, :] + torch.arange(1, h + 1)[:, None]).reshape(-1)
     zeros = np.zeros(len(keep), dtype=np.int64)
     n_slip = torch.from_numpy(slips.reshape(-1))
-    table = {"member": at(rows).numpy(), "step": at(step).numpy(), "C": at(Cst).numpy(),
-             "dt": at(dts.reshape(-1)).numpy(), "energy": energies.numpy(),
-             "n_broken": at(st.n_broken[rows]).numpy(), "n_slip": at(n_slip).numpy(), "cg_iters": zeros,
-             "rejected": zeros}
+    table = trial.rows(member=at(rows).numpy(), step=at(step).numpy(), C=at(Cst).numpy(),
+                       dt=at(dts.reshape(-1)).numpy(), energy=energies.numpy(),
+                       n_broken=at(st.n_broken[rows]).numpy(), n_slip=at(n_slip).numpy(), cg_iters=zeros,
+                       rejected=zeros)
     return Ahead(taken=taken, state=new, rows=table)
 
 
@@ -253,13 +247,13 @@ class _Projection:
         self.e, self.N = len(E), op.n_unknowns // 2
         kv = (K2 * op.site_area).numpy()
         self.kv = np.repeat(kv, 2)[:, None]                                # k2 V per coordinate, (2N, 1)
-        self.limit = (relax.layers.Cs[E] * math.sqrt(KAPPA / K2)).numpy()   # (e,), as slip.project's
+        self.limit = slip.limit(relax.layers.Cs[E]).numpy()                 # (e,), as slip.project's
         self.tiny = torch.finfo(relax.op.site_area.dtype).tiny
 
     def __call__(self, U: np.ndarray, W: np.ndarray, out: np.ndarray, count: np.ndarray) -> np.ndarray:
         """W after the slip of the step whose U is ``U`` (2N, e), written to ``out``; the number of
         slipping sites per layer into ``count`` (e,). Returns ``out``."""
-        d = np.divide(np.multiply(np.subtract(U, W), self.kv), self.kv)      # slip.pull
+        d = slip.pulled(U, W, self.kv)
         pairs = torch.from_numpy(np.ascontiguousarray(d.T).reshape(self.e, self.N, 2))
         r = torch.linalg.vector_norm(pairs, dim=-1).numpy()                  # (e, N)
         slipping = r >= self.limit[:, None]
@@ -267,8 +261,8 @@ class _Projection:
         if not slipping.any():
             out[:] = W
             return out
-        scale = np.where(slipping, self.limit[:, None] / np.maximum(r, self.tiny), 1.0)
-        moved = np.subtract(U, np.multiply(d, np.repeat(scale.T, 2, axis=0)))
+        scale = slip.scale(r, self.limit[:, None], slipping, self.tiny)
+        moved = slip.moved(U, d, np.repeat(scale.T, 2, axis=0))
         np.copyto(out, np.where(np.repeat(slipping.T, 2, axis=0), moved, W))
         return out
 

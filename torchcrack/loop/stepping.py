@@ -31,7 +31,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from . import ahead
+from . import ahead, trial
 from ..model import breaking, energy, relaxation, slip
 from ..model.lattice import Lattice
 from ..model.operator import KAPPA, StrainOperator, build, columns, sites
@@ -252,12 +252,12 @@ class _Run:
         if not bool(slope_ok.any()):      # no layer has a rate (B = 1, after a removal): the slope carries over
             dUdC = st.dUdC
         else:
-            dUdC = (tr.U - st.U) / torch.where(slope_ok, dt_try, 1.0)[:, None, None]
+            dUdC = trial.slope(tr.U, st.U, torch.where(slope_ok, dt_try, 1.0)[:, None, None])
             if not bool(slope_ok.all()):
                 dUdC = torch.where(slope_ok[:, None, None], dUdC, st.dUdC)
         return State(
             C=C_try, u=tr.u, w=tr.w, U=tr.U, W=tr.W, dUdC=dUdC, e1=e1, alive=alive_new,
-            dt=torch.where(st.cascade, st.dt, torch.minimum(st.dt * self.settings.dt_growth, self.cap)),
+            dt=torch.where(st.cascade, st.dt, trial.grow(st.dt, self.settings.dt_growth, self.cap)),
             cascade=cascade_new, broke=remove,
             next_target=st.next_target + (reached & ~cascade_new).long(),
             steps=st.steps + 1, rejected=torch.zeros_like(st.rejected),
@@ -276,11 +276,11 @@ class _Run:
         else:
             idx = torch.nonzero(accept).flatten()
             pick = lambda x: x[idx]
-        rec.rows({
-            "member": idx.numpy().copy(), "step": pick(st.steps).numpy(), "C": pick(C_try).numpy(),
-            "dt": pick(dt_try).numpy(), "energy": pick(energy_now).numpy(),
-            "n_broken": pick(st.n_broken).numpy(), "n_slip": pick(tr.slipping).sum(-1).numpy(),
-            "cg_iters": pick(tr.iterations).numpy(), "rejected": pick(rejected_before).numpy()})
+        rec.rows(trial.rows(
+            member=idx.numpy().copy(), step=pick(st.steps).numpy(), C=pick(C_try).numpy(),
+            dt=pick(dt_try).numpy(), energy=pick(energy_now).numpy(),
+            n_broken=pick(st.n_broken).numpy(), n_slip=pick(tr.slipping).sum(-1).numpy(),
+            cg_iters=pick(tr.iterations).numpy(), rejected=pick(rejected_before).numpy()))
         reached = accept & (new.next_target > target_index)
         if not bool(reached.any()):
             return
@@ -449,7 +449,7 @@ class _Relaxation:
                                   check=check)
 
     def trial(self, st: State, C: torch.Tensor, dt: torch.Tensor, active: torch.Tensor) -> _Trial:
-        sol = self.solve(st, C, st.W, st.U + dt[:, None, None] * st.dUdC, active, st.guess)
+        sol = self.solve(st, C, st.W, trial.extrapolate(st.U, st.dUdC, dt[:, None, None]), active, st.guess)
         U, iters, conv, relres = sites(sol.x), sol.iterations, sol.converged, sol.relres
         kept = sol.iterations == 0
         solves = int(active.sum())
@@ -473,8 +473,8 @@ class _Relaxation:
         phi = relaxation.factor(dt, self.layers.tau, self.choice.integrator)
         if self.exact is not None:
             phi = torch.where(self.exact, relaxation.factor(dt, self.layers.tau, relaxation.EXACT), phi)
-        u = relaxation.relax(st.u, U, phi)
-        w = relaxation.relax(st.w, W, phi) if self.any_slip else st.w
+        u = relaxation.relax(st.u, U, phi[:, None, None])
+        w = relaxation.relax(st.w, W, phi[:, None, None]) if self.any_slip else st.w
         return _Trial(U=U, u=u, W=W, w=w, slipping=slipping, iterations=iters, converged=conv,
                       relres=relres, solves=solves, kept=kept)
 

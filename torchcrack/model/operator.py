@@ -107,7 +107,7 @@ class StrainOperator:
 
     def rhs(self, C: torch.Tensor, W: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
         """f = k2 V W - C g. C: (B,), W: (2N, B), g: (2N, B) from :meth:`shrink_load` -> (2N, B)."""
-        return self.spring * W - C[None, :] * g
+        return rhs_of(self.spring, W, C[None, :], g)
 
     def dense(self, mu: float, alive: np.ndarray | None = None) -> torch.Tensor:
         """Dense K of one layer (2N, 2N), for tests and small problems."""
@@ -204,3 +204,9 @@ def _assemble(idx, vals, M, N, dofs_coef, lattice, dtype, device) -> StrainOpera
         site_area=site_area,
         spring=(K2 * site_area).repeat_interleave(2)[:, None],
     )
+
+
+def rhs_of(spring, W, C, g):
+    """The right-hand side of the equilibrium, k2 V W - C g, with every operand broadcast by the caller:
+    :meth:`StrainOperator.rhs` for a pass, the calm chain of :mod:`torchcrack.loop.ahead` for its block."""
+    return spring * W - C * g

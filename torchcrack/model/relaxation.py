@@ -15,7 +15,7 @@ from typing import Callable
 
 import torch
 
-from ..base import rules
+from ..base import arrays, rules
 
 
 @dataclass(frozen=True)
@@ -67,9 +67,11 @@ def dt_cap(dt_max: float, tau: torch.Tensor, integrator: str | Integrator) -> to
     return cap
 
 
-def relax(x: torch.Tensor, target: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
-    """x + phi (target - x); exactly target where phi == 1. x, target: (B, N, 2); phi: (B,)."""
-    one = phi == 1
-    if not bool(one.any()):        # no quasi-static layer: the blend alone, no selection
-        return x + phi[:, None, None] * (target - x)
-    return torch.where(one[:, None, None], target, x + phi[:, None, None] * (target - x))
+def relax(x, target, phi, one=None):
+    """x + phi (target - x); exactly target where phi == 1 (``one``, computed if not given).
+
+    The one formula of the loop (torch: x, target (B, N, 2), phi (B, 1, 1)) and of the calm chain of
+    :mod:`torchcrack.loop.ahead` (numpy: x, target (2N, e), phi (e,)): phi comes broadcast per layer."""
+    blend = x + phi * (target - x)
+    one = phi == 1 if one is None else one
+    return arrays.exactly(one, target, blend) if arrays.any_(one) else blend

@@ -16,6 +16,7 @@ import math
 import numpy as np
 import torch
 
+from ..base import arrays
 from . import masks
 from .energy import e2
 from .operator import K2, KAPPA
@@ -37,7 +38,28 @@ def pull(U: torch.Tensor, W: torch.Tensor, site_area: torch.Tensor) -> torch.Ten
     kv = _pair(K2 * site_area)
     # contiguous, as autograd's gradient is: vector_norm rounds differently with the layout
     # (U comes in transposed from the solver's (2N, B) block)
-    return (((U - W) * kv) / kv).contiguous()
+    return pulled(U, W, kv).contiguous()
+
+
+def pulled(U, W, kv):
+    """((U - W) k2 V) / (k2 V): :func:`pull` with k2 V given per coordinate, for torch tensors and numpy
+    arrays alike (the calm chain of :mod:`torchcrack.loop.ahead` runs it in the solver's layout)."""
+    return ((U - W) * kv) / kv
+
+
+def limit(Cs):
+    """The threshold on |U - W| at which an element slips: Cs sqrt(kappa / k2)."""
+    return Cs * math.sqrt(KAPPA / K2)
+
+
+def scale(r, lim, slipping, tiny: float):
+    """Per site, the factor that moves a slipping element to the threshold: lim / r where it slips, else 1."""
+    return arrays.lib(r).where(slipping, lim / arrays.at_least(r, tiny), 1.0)
+
+
+def moved(U, d, scale_pairs):
+    """W of a slipping element, moved along the force to the threshold: U - d scale."""
+    return U - d * scale_pairs
 
 
 def project(U: torch.Tensor, W: torch.Tensor, Cs: torch.Tensor,
@@ -52,15 +74,15 @@ def project(U: torch.Tensor, W: torch.Tensor, Cs: torch.Tensor,
     Returns:
         (W_new, slipping): (B, N, 2) and (B, N) bool. Idempotent: a second call moves nothing.
     """
-    limit = (Cs * math.sqrt(KAPPA / K2))[:, None]                     # threshold on |U - W|
+    lim = limit(Cs)[:, None]
     d = pull(U, W, site_area)                                         # = U - W
     r = torch.linalg.vector_norm(d, dim=-1)
-    slipping = r >= limit          # at equality the move below is zero
+    slipping = r >= lim            # at equality the move below is zero
     if not masks.any_(slipping):   # a calm stretch, Cs = inf: nothing moves
         return W, slipping
-    scale = torch.where(slipping, limit / r.clamp_min(torch.finfo(r.dtype).tiny), 1.0)
+    s = scale(r, lim, slipping, torch.finfo(r.dtype).tiny)
     # per site to per coordinate as (B, N, 2) copies: see pull
-    W_new = torch.where(_pair(slipping), U - d * _pair(scale), W)
+    W_new = torch.where(_pair(slipping), moved(U, d, _pair(s)), W)
     return W_new, slipping
 
 
