@@ -20,6 +20,7 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=64, help="masks are average-pooled to size x size")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", help="also write the scores to this file")
+    ap.add_argument("--card", action="store_true", help="also write the scores into the dataset card (README.md)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
     t = time.perf_counter()
@@ -29,7 +30,11 @@ def main(argv=None) -> int:
         print(f"baseline: error: {e}", file=sys.stderr)
         return 2
     print(baseline.table(res))
-    print(f"({time.perf_counter() - t:.1f} s, {a.epochs} epochs, masks at {a.size} x {a.size})")
+    how = f"{time.perf_counter() - t:.1f} s, {a.epochs} epochs, masks at {a.size} x {a.size}"
+    print(f"({how})")
+    if a.card:
+        made = f"`python examples/baseline.py PATH/dataset --epochs {a.epochs} --size {a.size} --seed {a.seed}` ({how})."
+        print(f"scores written into {baseline.record(a.dataset, res, made)}")
     if a.json:
         with open(a.json, "w") as f:
             json.dump(res, f, indent=1)

@@ -308,3 +308,25 @@ def test_a_grown_design_keeps_its_first_layers_and_equals_a_fresh_run_of_the_lar
     capsys.readouterr()
     assert main(["run", "--resume", str(grown), "--set", "sweep.samples=12", "--quiet"]) == 0    # requeued: done
     assert "nothing to do" in capsys.readouterr().out
+
+
+def test_baseline_scores_go_into_the_card_and_replace_the_last(run, tmp_path):
+    import shutil
+    from torchcrack.data import baseline
+    ds = shutil.copytree(run / "dataset", tmp_path / "dataset")
+    before = (ds / "README.md").read_text()
+    assert "Not fitted on this dataset yet" in before
+    res = dict(targets=["Cs"], samples=dict(train=6, test=2),
+               linear=dict(train={"Cs": dict(r2=0.5, mae=0.1)}, test={"Cs": dict(r2=0.25, mae=0.2)}),
+               cnn=dict(train={"Cs": dict(r2=0.75, mae=0.05)}, test={"Cs": dict(r2=-1.0, mae=0.3)}))
+    baseline.record(ds, res, "made by the test")
+    once = (ds / "README.md").read_text()
+    assert "| cnn | test | 2 | -1.000 | 0.3000 |" in once and "made by the test" in once
+    assert "Not fitted" not in once and once.count("## Baseline scores") == 1
+    baseline.record(tmp_path, dict(res, samples=dict(train=6, test=3)), "again")       # the run dir works too
+    twice = (ds / "README.md").read_text()
+    assert "| cnn | test | 3 |" in twice and "| cnn | test | 2 |" not in twice and "made by the test" not in twice
+    assert twice.replace("again", "").split("## Baseline scores")[0] == before.split("## Baseline scores")[0]
+    (ds / "README.md").write_text(before.replace("<!-- baseline -->", ""))
+    with pytest.raises(ValueError, match="no baseline section"):
+        baseline.record(ds, res)

@@ -14,7 +14,7 @@ Targets: ``Cs`` and ``log_tau`` (natural log), those of them the design sweeps. 
 split and target: R^2 = 1 - SSE / SST (SST about the split's own mean) and the mean absolute
 error in the target's units (log units for tau).
 
-    python examples/baseline.py RUN_OR_DATASET [--epochs 30]
+    python examples/baseline.py RUN_OR_DATASET [--epochs 30] [--card]
     scores = torchcrack.data.baseline.run("RUN/dataset")      # {model: {split: {target: {r2, mae}}}}
 """
 from __future__ import annotations
@@ -25,7 +25,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..base import atomic
 from . import loaders as data, statistics
+from .card import with_baseline
 
 TARGETS = ("Cs", "log_tau")
 
@@ -157,6 +159,16 @@ def run(path: str | Path, epochs: int = 30, size: int = 64, seed: int = 0, log=N
     names = targets_of(train)
     return dict(targets=names, samples={s: len(m) for s, m in dict(train=train, **others).items()},
                 linear=linear(train, others, names), cnn=cnn(root, train, others, names, epochs, size, seed, log))
+
+
+def record(path: str | Path, result: dict, note: str = "") -> Path:
+    """Write ``result``'s scores (:func:`table`, then ``note``: how they were made) into the baseline
+    section of the dataset's card (``dataset/README.md``), atomically; return the card's path."""
+    root = data.dataset_dir(path)
+    text = with_baseline((root / "README.md").read_text(), table(result) + ("\n\n" + note if note else ""))
+    with atomic.replace(root / "README.md") as f:
+        f.write(text)
+    return root / "README.md"
 
 
 def table(result: dict) -> str:

@@ -142,6 +142,18 @@ def _design_rows(cfg) -> list[str]:
     return rows
 
 
+BASELINE_MARKS = ("<!-- baseline -->", "<!-- /baseline -->")
+
+
+def with_baseline(text: str, scores_md: str) -> str:
+    """The card ``text`` with ``scores_md`` between its baseline marks (what was there before replaced)."""
+    begin, end = BASELINE_MARKS
+    a, b = text.find(begin), text.find(end)
+    if a < 0 or b < a:
+        raise ValueError("the card has no baseline section (a card written before torchcrack had one)")
+    return text[:a + len(begin)] + "\n" + scores_md.strip() + "\n" + text[b:]
+
+
 def card(root: Path, cfg, meta, stats: dict, status: str, arrow: bool, provenance: dict | None = None,
          size: tuple[int, int, int] = (0, 0, 0)) -> str:
     """The card's text. ``meta``: the full metadata DataFrame (file names relative to dataset/);
@@ -269,6 +281,11 @@ def card(root: Path, cfg, meta, stats: dict, status: str, arrow: bool, provenanc
           "statistics; its scores on configs/dataset_random.toml are in the repository's docs/statistics.md, "
           "'A random dataset and a baseline to beat'). R^2 is about each split's own mean: on a narrow holdout box "
           "read the MAE.", "",
+          "## Baseline scores", "",
+          BASELINE_MARKS[0],
+          "Not fitted on this dataset yet: `python examples/baseline.py PATH/dataset --card` fits the baseline and "
+          "writes its scores here.",
+          BASELINE_MARKS[1], "",
           "## How it was made", "",
           "```", "torchcrack run config.toml --out NEW_RUN_DIR", "```",
           "with `config.toml` of this folder (the run's resolved config, every default filled in); the new "
