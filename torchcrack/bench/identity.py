@@ -1,7 +1,7 @@
 """Bit-for-bit check of a refactor: every output of eight scenes, saved from one checkout and compared on another.
 
 Usage (a script, run by its path; absolute imports only, so that ``torchcrack`` may come from another
-checkout through PYTHONPATH, as for :mod:`torchcrack.bench.passes`):
+checkout through PYTHONPATH, as for ``benchmarks/passes.py``):
 
     PYTHONPATH=<old checkout> python torchcrack/bench/identity.py save /tmp/ref.npz
     python torchcrack/bench/identity.py check /tmp/ref.npz          # prints IDENTICAL or the arrays that differ

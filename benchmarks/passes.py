@@ -1,10 +1,10 @@
 """ms per layer-trial of the calm and cracking windows of :mod:`torchcrack.bench.speed`, one JSON line per case.
 
 Usage (a script, run by its path so that ``torchcrack`` may come from another checkout, for
-side-by-side runs against main: ``PYTHONPATH=/path/to/main python torchcrack/bench/passes.py ...``;
+side-by-side runs against main: ``PYTHONPATH=/path/to/main python benchmarks/passes.py ...``;
 absolute imports only, and only ``speed.warm_states`` / ``speed.window``, which main has too):
 
-    OMP_NUM_THREADS=1 CLOCK=cpu REPS=2 python torchcrack/bench/passes.py 10,40,100 1,16 100 12 [--profile]
+    OMP_NUM_THREADS=1 CLOCK=cpu REPS=2 python benchmarks/passes.py 10,40,100 1,16 100 12 [--profile]
 
 ns, batches, calm passes, cracking passes; CLOCK=cpu times the windows by process time instead
 of the wall clock (steadier on a shared machine); REPS: best of that many windows; THREADS: torch
