@@ -278,8 +278,9 @@ def card(root: Path, cfg, meta, stats: dict, status: str, arrow: bool, provenanc
           "(n_cells, area_mean, area_cv, crack_length, n_T / n_Y, domokos_n and domokos_v) between generated and "
           "test patterns, computed with `torchcrack.statistics.snapshot`. A baseline to beat: "
           "`python examples/baseline.py PATH/dataset` (a small CNN on the masks and a linear fit on the "
-          "statistics; its scores on configs/dataset_random.toml are in the repository's docs/statistics.md, "
-          "'A random dataset and a baseline to beat'). R^2 is about each split's own mean: on a narrow holdout box "
+          "statistics; `--card` writes its scores into the section below; those on configs/dataset_random.toml "
+          "and configs/dataset_2000.toml are in the repository's docs/statistics.md, 'A random dataset and a "
+          "baseline to beat'). R^2 is about each split's own mean: on a narrow holdout box "
           "read the MAE.", "",
           "## Baseline scores", "",
           BASELINE_MARKS[0],
