@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from .. import Layers, Settings, make_lattice, simulate
-from ..linalg import solvers
+from ..linalg import precond, solvers
 from ..loop import stepping
 from . import window
 from ..model.stiffness import assemble
@@ -106,7 +106,7 @@ def backend_rows(n, lat, op, crack, p, batches, window, spread_layers, repeat) -
 @contextlib.contextmanager
 def _timed(clock: dict):
     """Time the factor preconditioner's applications and the K products of simulate (bench only)."""
-    registry = stepping.precond.PRECONDITIONERS
+    registry = precond.PRECONDITIONERS
     make_pc, bind = registry["factor"], stepping.Stiffness.bind
 
     def timed(f, key):
