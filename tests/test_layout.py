@@ -104,11 +104,16 @@ def test_old_import_paths_warn_and_are_the_same_module():
             "try:\n    import torchcrack.stepping\nexcept DeprecationWarning as e:\n    print(e)\n"
             "warnings.simplefilter('ignore', DeprecationWarning)\n"
             "import torchcrack.stepping as old\nfrom torchcrack import dataset\n"
-            "print(old is new, dataset is writer)\n")
+            "print(old is new, dataset is writer)\n"
+            "import importlib; sys.modules.pop('torchcrack.rundir', None)\n"
+            "with warnings.catch_warnings(record=True) as w:\n"
+            "    warnings.simplefilter('always')\n"
+            "    import torchcrack.rundir\n"
+            "print([x.filename for x in w if issubclass(x.category, DeprecationWarning)])\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=PKG.parent, check=True)
     assert out.stdout.splitlines() == [
         "torchcrack.stepping moved to torchcrack.loop.stepping (torchcrack 0.1.0); the old path goes in the next release",
-        "True True"]
+        "True True", "['<string>']"]
 
 
 def test_the_public_api_needs_no_old_path():

@@ -76,11 +76,23 @@ class _Alias(importlib.abc.MetaPathFinder, importlib.abc.Loader):
     def create_module(self, spec):
         new = "torchcrack." + MOVED[spec.name.partition("torchcrack.")[2]]
         warnings.warn(f"{spec.name} moved to {new} (torchcrack 0.1.0); the old path goes in the next release",
-                      DeprecationWarning, stacklevel=2)
+                      DeprecationWarning, stacklevel=_importer_level())
         return importlib.import_module(new)
 
     def exec_module(self, module):
         pass
+
+
+def _importer_level() -> int:
+    """The warning's stacklevel that names the line with the import, past this file's frames (warn
+    itself skips importlib's), so that the default filters show it where that line is in ``__main__``."""
+    frame, level = sys._getframe(1), 1
+    while frame is not None and (frame.f_code.co_filename.startswith("<frozen importlib")
+                                 or frame.f_code.co_filename == __file__):
+        if frame.f_code.co_filename == __file__:
+            level += 1
+        frame = frame.f_back
+    return level
 
 
 def install() -> None:
