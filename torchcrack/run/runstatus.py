@@ -15,6 +15,7 @@ from pathlib import Path
 
 from ..base import paths
 from . import runlock
+from .reader import read_members
 from ..loop.settings import Status
 
 
@@ -60,13 +61,12 @@ def read(run_dir: str | Path, stale_after: float | None = None) -> RunStatus:
     done_layers, failed = 0, []
     if paths.members(run_dir).exists():
         try:
-            with open(paths.members(run_dir), newline="") as f:
-                for r in csv.DictReader(f):
-                    status = Status.parse(r["status"])
-                    if status.kind != Status.PENDING:
-                        done_layers += 1
-                    if status.failed:
-                        failed.append((int(r["member"]), r["status"]))
+            for r in read_members(run_dir, typed=False):
+                status = Status.parse(r["status"])
+                if status.kind != Status.PENDING:
+                    done_layers += 1
+                if status.failed:
+                    failed.append((int(r["member"]), r["status"]))
         except (KeyError, ValueError, TypeError, AttributeError, UnicodeDecodeError, csv.Error) as e:
             raise ValueError(f"its members.csv is not a run's ({type(e).__name__}: {e})") from None
     lock = runlock.read(run_dir)
