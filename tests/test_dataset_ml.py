@@ -311,6 +311,7 @@ def test_a_grown_design_keeps_its_first_layers_and_equals_a_fresh_run_of_the_lar
 
 
 def test_baseline_scores_go_into_the_card_and_replace_the_last(run, tmp_path):
+    """And a card written before cards had the section gets one."""
     import shutil
     from torchcrack.data import baseline
     ds = shutil.copytree(run / "dataset", tmp_path / "dataset")
@@ -327,6 +328,11 @@ def test_baseline_scores_go_into_the_card_and_replace_the_last(run, tmp_path):
     twice = (ds / "README.md").read_text()
     assert "| cnn | test | 3 |" in twice and "| cnn | test | 2 |" not in twice and "made by the test" not in twice
     assert twice.replace("again", "").split("## Baseline scores")[0] == before.split("## Baseline scores")[0]
-    (ds / "README.md").write_text(before.replace("<!-- baseline -->", ""))
-    with pytest.raises(ValueError, match="no baseline section"):
-        baseline.record(ds, res)
+    # a card from before cards had the section gets one, before "How it was made"
+    old = before.split("## Baseline scores")[0] + "## How it was made" + before.split("## How it was made")[1]
+    (ds / "README.md").write_text(old)
+    baseline.record(ds, res, "into an old card")
+    mended = (ds / "README.md").read_text()
+    assert mended.count("## Baseline scores") == 1 and "into an old card" in mended
+    assert mended.index("## Baseline scores") < mended.index("## How it was made")
+    assert mended.replace(mended[mended.index("## Baseline scores"):mended.index("## How it was made")], "") == old

@@ -146,11 +146,15 @@ BASELINE_MARKS = ("<!-- baseline -->", "<!-- /baseline -->")
 
 
 def with_baseline(text: str, scores_md: str) -> str:
-    """The card ``text`` with ``scores_md`` between its baseline marks (what was there before replaced)."""
+    """The card ``text`` with ``scores_md`` between its baseline marks (what was there before replaced).
+    A card written before cards had the section gets one, before "How it was made" (else at its end)."""
     begin, end = BASELINE_MARKS
     a, b = text.find(begin), text.find(end)
     if a < 0 or b < a:
-        raise ValueError("the card has no baseline section (a card written before torchcrack had one)")
+        section = f"## Baseline scores\n\n{begin}\n{end}\n\n"
+        at = text.find("## How it was made")
+        text = text[:at] + section + text[at:] if at >= 0 else text.rstrip("\n") + "\n\n" + section
+        a, b = text.find(begin), text.find(end)
     return text[:a + len(begin)] + "\n" + scores_md.strip() + "\n" + text[b:]
 
 
