@@ -1,5 +1,5 @@
 """The import paths of 0.1.0's flat layout, kept for one release: ``import torchcrack.stepping`` gives
-:mod:`torchcrack.loop.stepping` with a DeprecationWarning naming the new path (CHANGELOG.md lists them).
+:mod:`torchcrack.loop.stepping` with a DeprecationWarning naming the new path (docs/architecture.md, "What moved").
 
 A meta path finder, installed by ``torchcrack/__init__.py``, answers only for these names; it hands
 out the module itself, so old and new paths are one object (monkeypatching either is the same).
