@@ -78,7 +78,7 @@ def _skimage():
     try:
         import skimage  # noqa: F401
     except ImportError as e:          # an optional extra: say which
-        raise ImportError("image statistics need scikit-image: pip install 'torchcrack[images]'") from e
+        raise ImportError("image statistics need scikit-image: scikit-image is a dependency of torchcrack: pip install 'scikit-image>=0.22'") from e
     from skimage import measure, morphology, segmentation
     return measure, morphology, segmentation
 

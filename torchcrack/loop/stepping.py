@@ -163,7 +163,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
             for b in torch.nonzero(failed_now).flatten().tolist():
                 failures[b] = failure(run.settings, float(C_try[b]), bool(finite[b]), float(tr.relres[b]))
         if all_accept or accept.any():
-            run.record(rec, st, new, tr, accept, all_accept, C_try, dt_try, rejected_before, target_index)
+            run.record(rec, st, new, tr, accept, all_accept, C_try, dt_try, rejected_before, reached, target_index)
         relax.update(accept, tr.iterations, remove, victim, st.alive)
         st = run.track_refactors(st)
         st, taken = run.ahead(st, tr, accept, n_cand, rec)
@@ -267,8 +267,9 @@ class _Run:
             guess=(tr.kept & ~remove) | (st.steps == 0) | ((st.steps + 1) % self.tuning.guess_every == 0))
 
     def record(self, rec, st: State, new: State, tr: "_Trial", accept, all_accept: bool, C_try, dt_try,
-               rejected_before, target_index) -> None:
-        """The series rows of the accepted layers (``st``: after the pass) and the snapshots they reached."""
+               rejected_before, reached, target_index) -> None:
+        """The series rows of the accepted layers (``st``: after the pass) and the snapshots they reached
+        (``reached``: accepted at their target; a cascade there takes its snapshot once it ends)."""
         energy_now = energy.total(self.op, new.e1, new.alive, tr.u, tr.w)
         if all_accept:       # every row: no gathers (the tensors are new this pass, never changed in place)
             idx = self.arange_B
@@ -281,10 +282,9 @@ class _Run:
             dt=pick(dt_try).numpy(), energy=pick(energy_now).numpy(),
             n_broken=pick(st.n_broken).numpy(), n_slip=pick(tr.slipping).sum(-1).numpy(),
             cg_iters=pick(tr.iterations).numpy(), rejected=pick(rejected_before).numpy()))
-        reached = accept & (new.next_target > target_index)
         if not bool(reached.any()):
             return
-        for b in torch.nonzero(reached & self.is_snap[target_index]).flatten().tolist():
+        for b in torch.nonzero(reached & ~new.cascade & self.is_snap[target_index]).flatten().tolist():
             rec.snapshot(b, {"C": np.float64(self.target_C[int(target_index[b])]), "broken": (~new.alive[b]).numpy(),
                              "e1": new.e1[b].numpy(), "slipping": tr.slipping[b].numpy(),
                              "u": tr.u[b].numpy(), "w": tr.w[b].numpy()})
