@@ -126,6 +126,7 @@ def test_field_channels_are_finite_and_bounded_with_zero_on_cracks(run):
 
 def test_cell_labels_match_the_statistics_for_every_snapshot(run):
     from PIL import Image
+    from skimage import measure
     root = run / "dataset"
     cfg = config.load(run / "config.toml")
     lat = lattice_of(cfg.lattice, 0)
@@ -137,10 +138,17 @@ def test_cell_labels_match_the_statistics_for_every_snapshot(run):
         lab = np.asarray(Image.open(root / r["cells_file_name"]))
         assert lab.dtype == np.uint16
         assert set(np.unique(lab).tolist()) - {0} == set(range(1, r["n_cells"] + 1)) and r["n_cells"] == cs.n_cells
-        inside = pm.triangle >= 0
-        assert np.array_equal(lab[inside], np.where(cs.labels >= 0, cs.labels + 1, 0)[pm.triangle[inside]])
         mask = np.asarray(Image.open(root / r["file_name"])) > 0
+        inside = (pm.triangle >= 0) & ~mask
+        assert np.array_equal(lab[inside], np.where(cs.labels >= 0, cs.labels + 1, 0)[pm.triangle[inside]])
         assert not (lab[mask] > 0).any()
+        # the mask keeps the lattice's separations: no 4-connected intact region holds two cells
+        regions = measure.label((pm.triangle >= 0) & ~mask, connectivity=1)
+        pairs = np.unique(np.stack([regions[lab > 0], lab[lab > 0]]), axis=1)
+        assert len(np.unique(pairs[0])) == pairs.shape[1]
+        # and it differs from pixel-centre sampling only by crack pixels on intact triangles
+        plain = raster.mask(pm, broken) > 0
+        assert not (plain & ~mask).any()
         sk = np.asarray(Image.open(root / r["skeleton_file_name"])) > 0
         assert not (sk & ~mask).any() and sk.any() == mask.any()   # centre lines lie on the cracks
 

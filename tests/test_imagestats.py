@@ -15,6 +15,7 @@ from torchcrack import data, statistics                             # noqa: E402
 from torchcrack.data import raster                                 # noqa: E402
 from torchcrack.data import imagestats as I                             # noqa: E402
 from torchcrack.run.chunk import lattice_of                            # noqa: E402
+from torchcrack.run.reader import Run                                 # noqa: E402
 
 
 # --- drawn patterns: segments ((x0, y0), (x1, y1)) in pixels, x = column, y = row ---------------
@@ -293,44 +294,48 @@ seed = [0, 1]
 resolution = 256
 """
 # (dt_max 10 times the default: the same breaking, located by bisection, in 5 times fewer steps)
-# the image rules for masks of a lattice of spacing a pixels: cells of >= 2.5 a^2 pixels (the
-# lattice's min_triangles = 5 are 2.2 a^2 on average), separated where joined only through a
-# neck under 3 pixels (a mask opens 1-2 pixel necks where two intact triangles share only a
-# vertex), merge and arm the lattice's 2.5 a and 6 a, and the pixels outside the triangulated
-# domain outside the pattern (docs/statistics.md, "Statistics of an image")
+# the image rules for masks of a lattice of spacing a pixels: cells of at least the lattice's
+# min_triangles = 5 triangles of mean area (2.2 a^2: between the largest fragment, 2.05 a^2, and the
+# smallest cell, 2.52 a^2, of dataset_small's masks), 4-connected as the writer's masks keep the
+# lattice's separations (raster, "Topology"), so no neck is cut (separate = 0), merge and arm the
+# lattice's 2.5 a and 6 a, and the pixels outside the triangulated domain outside the pattern
+# (docs/statistics.md, "Statistics of an image")
 # per mask: |image - lattice| at most; over the masks: |mean image - mean lattice| at most
 # (n and v of one mask average over a few interior cells and junctions: one corner or one junction
 # degree of difference among 5-6 of them moves them by 0.2)
-TOLERANCE = dict(n_cells=1, area_mean=0.08, crack_area_fraction=0.005, domokos_n=0.5, domokos_n_star=0.6,
+TOLERANCE = dict(n_cells=0, area_mean=0.08, crack_area_fraction=0.005, domokos_n=0.5, domokos_n_star=0.6,
                  domokos_v=0.2, T_fraction=0.3)
-MEAN_TOLERANCE = dict(domokos_n=0.15, domokos_n_star=0.2, domokos_v=0.03, T_fraction=0.1)
-# cells counted equal in at least this share of the masks: a lattice feature under a pixel (a
-# crack of sliver triangles with no pixel centre) is not in the mask, and a lattice neck under 3
-# pixels (a joint across an edge 2.35 px long, a sliver triangle 1.68 px thick, a crack tip 0.9 px
-# from the hull, the joint outside the image square) is cut by separate as the vertex pinches are,
-# which no pixel rule tells apart (docs/statistics.md, "Why the cells are not equal"): 37 of
-# dataset_small's 40; the default test's 8 masks allow one such miss (the factor backend
-# installed changes which patterns a run makes)
-CELLS_EQUAL = 0.85
-LENGTH_RATIO = (0.85, 1.05)
+# (the default test's 8 masks: v 3.170 lattice, 3.200 image; the image sees a few more degree-4 points)
+MEAN_TOLERANCE = dict(domokos_n=0.15, domokos_n_star=0.2, domokos_v=0.04, T_fraction=0.1)
+# the lattice counts both faces along lattice edges (about 2 x 1.2 x the centre line); the pixels
+# that keep the separations add short spurs to the image's centre line
+LENGTH_RATIO = (0.83, 1.05)
 
 
-def lattice_options(row, pm):
+def lattice_options(row, pm, lattice, min_triangles):
     a = row["resolution"] / row["n"]
-    return dict(min_area=int(round(2.5 * a * a)), separate=1, valid=pm.triangle >= 0, merge=2.5 * a, arm=6 * a)
+    h = row["L"] / row["resolution"]
+    min_area = int(round(min_triangles * float(lattice.tri_area.mean()) / h ** 2))
+    return dict(min_area=min_area, separate=0, valid=pm.triangle >= 0, merge=2.5 * a, arm=6 * a)
 
 
-def agreement(run, **override) -> "pd.DataFrame":
-    """One row per mask of ``run``: the lattice statistics (the dataset's metadata) beside the image's."""
+def agreement(run, plain=False, **override) -> "pd.DataFrame":
+    """One row per mask of ``run``: the lattice statistics (the dataset's metadata) beside the image's.
+    plain: measure each snapshot's mask rasterized without the lattice's separations instead of the file."""
     import pandas as pd
     cfg = config.load(run / "config.toml")
     meta = data.load(run / "dataset")
     rows, maps = [], {}
     for _, r in meta.iterrows():
         if r["seed"] not in maps:
-            maps[r["seed"]] = raster.lattice_map(lattice_of(cfg.lattice, int(r["seed"])), int(r["resolution"]))
-        opts = {**lattice_options(r, maps[r["seed"]]), **override}
-        st = I.from_image(run / "dataset" / r["file_name"], r["L"] / r["resolution"], **opts)
+            lat = lattice_of(cfg.lattice, int(r["seed"]))
+            maps[r["seed"]] = (lat, raster.lattice_map(lat, int(r["resolution"])))
+        lat, pm = maps[r["seed"]]
+        opts = {**lattice_options(r, pm, lat, cfg.dataset.min_triangles), **override}
+        image = run / "dataset" / r["file_name"]
+        if plain:
+            image = raster.mask(pm, Run.read(run).snapshot(int(r["member"]))["broken"][int(r["snapshot"])])
+        st = I.from_image(image, r["L"] / r["resolution"], **opts)
         T_L = r["n_T"] / (r["n_T"] + r["n_Y"]) if r["n_T"] + r["n_Y"] else math.nan
         rows.append(dict(sample=r["sample"], Cs=r["Cs"], C=r["C"], seed=r["seed"],
                          n_cells_L=r["n_cells"], n_cells_I=st["n_cells"],
@@ -365,10 +370,9 @@ def summary(df) -> str:
 def check_agreement(df):
     """The tolerances the docs' agreement table states."""
     d = (df.n_cells_I - df.n_cells_L).abs()
-    assert (d <= TOLERANCE["n_cells"]).all() and (d == 0).mean() >= CELLS_EQUAL, df[["n_cells_L", "n_cells_I"]]
+    assert (d <= TOLERANCE["n_cells"]).all(), df[["sample", "n_cells_L", "n_cells_I"]]
     rel = ((df.area_mean_I - df.area_mean_L) / df.area_mean_L).abs()
     assert (rel <= TOLERANCE["area_mean"]).all(), rel
-    # the lattice counts both faces along lattice edges (about 2 x 1.2 x the path), the image one centre line
     assert df.length_ratio.between(*LENGTH_RATIO).all(), df.length_ratio
     assert ((df.crack_area_fraction_I - df.crack_area_fraction_L).abs() <= TOLERANCE["crack_area_fraction"]).all()
     for k in ("domokos_n", "domokos_n_star", "domokos_v", "T_fraction"):
@@ -391,11 +395,12 @@ def test_image_statistics_of_masks_agree_with_the_lattice(agree_run):
     check_agreement(agreement(agree_run))
 
 
-@pytest.mark.parametrize("wrong", [dict(min_area=1), dict(min_area=40), dict(separate=0)],
-                         ids=["every-speck-a-cell", "one-a-squared", "no-separation"])
+@pytest.mark.parametrize("wrong", [dict(min_area=1), dict(min_area=40), dict(separate=2), dict(plain=True)],
+                         ids=["every-speck-a-cell", "one-a-squared", "necks-cut", "mask-without-separations"])
 def test_agreement_fails_with_a_wrong_cell_rule(agree_run, wrong):
     """The agreement is no accident of loose tolerances: with every intact speck a cell, cells
-    from a^2 (2.3 triangles), or the pinches left joined, it fails."""
+    from a^2 (2.3 triangles), the lattice's necks under 5 pixels cut, or the masks rasterized
+    without the lattice's separations (pixel centres only), it fails."""
     with pytest.raises(AssertionError):
         check_agreement(agreement(agree_run, **wrong))
 

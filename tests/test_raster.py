@@ -70,3 +70,36 @@ def test_fields_piecewise_constant_and_linear(setup):
     got = raster.site_field(pm, f)
     assert np.allclose(got[inside], (2 * x - 3 * y + 1)[inside], atol=1e-4)
     assert (got[~inside] == 0).all() and (img[~inside] == 0).all()
+
+
+def test_mask_keeps_the_lattice_separations(setup):
+    """Given the lattice's components, no 4-connected intact region of the mask holds two of them
+    (pixel-centre sampling alone joins some across vertex pinches), and each pixel added is the
+    cause of one such joint: 4-adjacent to an intact pixel of another component."""
+    from skimage import measure
+    from torchcrack import statistics
+    lat, pm = setup
+    broken = np.random.default_rng(3).random(lat.n_triangles) < 0.35
+    parts = statistics.components(lat, broken)
+    inside = pm.triangle >= 0
+    part = np.where(inside, np.r_[parts, -1][pm.triangle], -1)
+
+    def joined(img):
+        """the 4-connected intact regions that hold more than one lattice component"""
+        intact = inside & (img == 0)
+        reg = measure.label(intact, connectivity=1)
+        pairs = np.unique(np.stack([reg[intact], part[intact]]), axis=1)
+        return len(pairs[0]) - len(np.unique(pairs[0]))
+
+    plain, kept = raster.mask(pm, broken), raster.mask(pm, broken, parts)
+    assert joined(plain) > 0 and joined(kept) == 0
+    added = (kept > 0) & (plain == 0)
+    assert added.any() and not broken[pm.triangle[added]].any()
+    intact = inside & (plain == 0)
+    P = np.pad(part, 1, constant_values=-1)
+    I = np.pad(intact, 1)
+    other = np.zeros_like(added)
+    for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        nb = (slice(1 + dr, P.shape[0] - 1 + dr), slice(1 + dc, P.shape[1] - 1 + dc))
+        other |= I[nb] & (P[nb] != part)
+    assert other[added].all()

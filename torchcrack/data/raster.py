@@ -14,6 +14,14 @@ image, -1 in :attr:`PixelMap.triangle`.
 - site fields (slipping, slip): linear (barycentric) interpolation of the three vertex
   values, as a P1 finite element would.
 
+Topology. Sampling centres loses the lattice's separations: where two unbroken triangles
+of different cells meet only at a vertex (a crack pinched to a point), or across a crack of
+sliver triangles narrower than a pixel, pixels of both cells can touch across a pixel edge,
+and an image's 4-connected intact regions would join the two cells. Given the lattice's
+components (:func:`torchcrack.statistics.components`), :func:`mask` turns one pixel of each
+such pair into crack, so the mask's 4-connected intact regions never join two lattice cells
+(the dataset writer does so; a pixel's field and cell label there are 0, as on any crack).
+
 The pixel -> triangle map depends only on the lattice and R: it is built once
 (:func:`pixel_map`) and each snapshot's image is then a gather.
 """
@@ -101,10 +109,41 @@ def lattice_map(lattice: Lattice, R: int) -> PixelMap:
     return pixel_map(lattice.points, lattice.triangles, float(lattice.params["L"]), int(R))
 
 
-def mask(pm: PixelMap, broken: np.ndarray) -> np.ndarray:
-    """Crack mask (R, R) uint8: 255 on broken triangles, 0 on unbroken ones and outside. broken (M,) bool."""
+def mask(pm: PixelMap, broken: np.ndarray, parts: np.ndarray | None = None) -> np.ndarray:
+    """Crack mask (R, R) uint8: 255 on broken triangles, 0 on unbroken ones and outside. broken (M,) bool.
+
+    parts: optional (M,) int, the component of each unbroken triangle across shared edges
+    (:func:`torchcrack.statistics.components`; any value on broken ones). Given, the mask keeps
+    the lattice's separations (module docstring, "Topology"): wherever two 4-adjacent intact
+    pixels lie in different components, the one whose centre is nearer its triangle's boundary
+    (smaller least barycentric coordinate; the first of the pair on a tie) is crack too.
+    """
     b = np.r_[np.asarray(broken, bool), False]             # index -1 -> the appended False
-    return (b[pm.triangle] * np.uint8(255)).astype(np.uint8)
+    crack = b[pm.triangle]
+    if parts is not None:
+        crack = crack | separations(pm, crack, np.asarray(parts))
+    return (crack * np.uint8(255)).astype(np.uint8)
+
+
+def separations(pm: PixelMap, crack: np.ndarray, parts: np.ndarray) -> np.ndarray:
+    """(R, R) bool: the intact pixels :func:`mask` turns into crack so that no two 4-adjacent
+    intact pixels lie in different lattice components. crack (R, R) bool, parts (M,) int."""
+    inside = pm.triangle >= 0
+    part = np.where(inside, np.r_[parts, -1][pm.triangle], -1)
+    intact = inside & ~crack
+    depth = pm.bary.min(-1)                                  # 0 on the triangle's boundary
+    out = np.zeros_like(crack)
+    for axis in (0, 1):
+        a = [slice(None), slice(None)]
+        a[axis] = slice(None, -1)
+        first = tuple(a)
+        a[axis] = slice(1, None)
+        second = tuple(a)
+        clash = intact[first] & intact[second] & (part[first] != part[second])
+        take_first = clash & (depth[first] <= depth[second])
+        out[first] |= take_first
+        out[second] |= clash & ~take_first
+    return out
 
 
 def triangle_field(pm: PixelMap, values: np.ndarray) -> np.ndarray:

@@ -94,6 +94,20 @@ class CellStats:
     n_fragments: int = 0
 
 
+def components(lattice: Lattice, broken: np.ndarray) -> np.ndarray:
+    """(M,) int64: the connected component of each unbroken triangle, joined across shared
+    edges only (two triangles meeting at a vertex are not joined), numbered 0.. in no
+    particular order; -1 on broken triangles. broken (M,) bool. Cells and fragments alike."""
+    broken = np.asarray(broken, bool)
+    M = lattice.n_triangles
+    top = _topology(lattice)
+    t1, t2 = top["t1"], top["t2"]
+    keep = ~broken[t1] & ~broken[t2]
+    g = sp.coo_matrix((np.ones(keep.sum()), (t1[keep], t2[keep])), shape=(M, M))
+    _, lab = connected_components(g, directed=False)
+    return np.where(broken, -1, lab).astype(np.int64)
+
+
 def cells(lattice: Lattice, broken: np.ndarray, min_triangles: int = 1) -> CellStats:
     """Crack cells of a broken mask (M,) bool; components smaller than min_triangles are fragments."""
     rules.MIN_TRIANGLES.check(min_triangles)
@@ -101,10 +115,7 @@ def cells(lattice: Lattice, broken: np.ndarray, min_triangles: int = 1) -> CellS
     M = lattice.n_triangles
     top = _topology(lattice)
     t1, t2, edge = top["t1"], top["t2"], top["edge"]
-    keep = ~broken[t1] & ~broken[t2]
-    g = sp.coo_matrix((np.ones(keep.sum()), (t1[keep], t2[keep])), shape=(M, M))
-    _, lab = connected_components(g, directed=False)
-    lab = np.where(broken, -1, lab)
+    lab = components(lattice, broken)
     ids, inverse = np.unique(lab[lab >= 0], return_inverse=True)
     area = np.bincount(inverse, weights=lattice.tri_area[lab >= 0], minlength=len(ids))
     count = np.bincount(inverse, minlength=len(ids))

@@ -100,16 +100,17 @@ def cell_labels(pm: raster.PixelMap, labels: np.ndarray) -> np.ndarray:
     return lut[pm.triangle].astype(np.uint16)
 
 
-def field_images(pm: raster.PixelMap, names, data: dict) -> np.ndarray:
-    """(F, R, R) float32 images of the named fields of one snapshot, 0 on crack pixels (broken
-    triangles) and outside: every pixel finite (a non-finite value, which only a failed layer can
-    leave, is written 0), e1 in [0, 1/2), slipping in [0, 1], slip >= 0."""
+def field_images(pm: raster.PixelMap, names, data: dict, mask: np.ndarray | None = None) -> np.ndarray:
+    """(F, R, R) float32 images of the named fields of one snapshot, 0 on crack pixels (``mask``
+    (R, R) nonzero; None: the broken triangles') and outside: every pixel finite (a non-finite
+    value, which only a failed layer can leave, is written 0), e1 in [0, 1/2), slipping in [0, 1],
+    slip >= 0."""
     unknown = [n for n in names if n not in _FIELD_IMAGE]
     if unknown:
         raise ValueError(f"unknown field {unknown[0]!r}; known: {tuple(FIELDS)}")
     img = np.stack([_FIELD_IMAGE[name](pm, data) for name in names]).astype(np.float32)
     if len(img):
-        img[:, raster.mask(pm, data["broken"]) > 0] = 0.0
+        img[:, (raster.mask(pm, data["broken"]) if mask is None else np.asarray(mask)) > 0] = 0.0
     return np.nan_to_num(img, nan=0.0, posinf=0.0, neginf=0.0)
 
 
@@ -154,15 +155,16 @@ class Writer:
                  for d in ("masks", "cells", "skeleton", "fields")}
         for d in ("masks", "cells") + (("skeleton",) if self.skeletons else ()) + (("fields",) if self.fields else ()):
             (self.root / split / d).mkdir(parents=True, exist_ok=True)
-        mask = raster.mask(self.pm, broken)
+        # the mask keeps the lattice's separations (raster, "Topology"): its intact regions are the cells
+        mask = raster.mask(self.pm, broken, statistics.components(self.lattice, broken))
         write_png(self.root / names["masks"], mask)
         cs = statistics.cells(self.lattice, broken, self.min_triangles)
-        write_png(self.root / names["cells"], cell_labels(self.pm, cs.labels))
+        write_png(self.root / names["cells"], np.where(mask > 0, 0, cell_labels(self.pm, cs.labels)).astype(np.uint16))
         if self.skeletons:
             write_png(self.root / names["skeleton"], skeleton(mask))
         mom = {"mask": moments(mask > 0)}
         if self.fields:
-            img = field_images(self.pm, self.fields, data)
+            img = field_images(self.pm, self.fields, data, mask)
             with atomic.replace(self.root / names["fields"], "wb") as f:
                 np.save(f, img)
             mom.update({name: moments(img[i]) for i, name in enumerate(self.fields)})
