@@ -238,7 +238,9 @@ def card(root: Path, cfg, meta, stats: dict, status: str, arrow: bool, provenanc
         b += ["| `skeleton` | skeleton/*.png, uint8 255 / 0 | one-pixel crack centre lines "
               "(`skimage.morphology.skeletonize` of the mask) | - | 0 / 255 | - |"]
     b += ["", "Images: row 0 is the top (y near L), column 0 the left; pixel (r, c) samples the triangle under its "
-          "centre (torchcrack.data.raster).", "",
+          "centre, and the mask keeps the lattice's separations: no two 4-adjacent intact pixels lie in two cells "
+          "(where they would, across a vertex pinch or a crack thinner than a pixel, one is crack; "
+          "torchcrack.data.raster). So the mask's 4-connected intact regions are the cells.", "",
           "## Metadata columns", "",
           f"`{table}` holds every row (file names relative to this folder); `SPLIT/{table}` the "
           "rows of one split (file names relative to SPLIT/).", "",

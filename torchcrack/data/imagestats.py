@@ -257,8 +257,9 @@ def measure(source, pixel_size: float = 1.0, *, threshold: float | None = None, 
     the intact pixels of the gap into crack.
     separate: intact regions joined only through a neck narrower than 2 separate + 1 pixels
     are separate cells (module docstring, step 2); no pixel changes side, so areas and the
-    crack are kept (a mask rasterized from a lattice opens 1-2 pixel necks where two intact
-    triangles share only a vertex).
+    crack are kept (for masks sampled at pixel centres from a lattice, which open 1-2 pixel
+    necks where two intact triangles share only a vertex; torchcrack's dataset masks keep the
+    lattice's separations and need 0: torchcrack.data.raster, "Topology").
     valid: optional (H, W) bool region of interest; pixels outside it are the outside of the
     pattern, as beyond the image border (e.g. the pixels a lattice does not cover).
     """
