@@ -12,6 +12,7 @@ ratio columns compare CPU per layer with the expert's one process, and wall time
 two processes. Needs scikit-sparse (CHOLMOD) for the expert.
 
     python benchmarks/dataset_workload.py [CONFIG]      # default configs/dataset_small.toml
+    python benchmarks/dataset_workload.py -- CMD ...    # wall and CPU of one command, every process counted
 """
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ from pathlib import Path
 EXPERT = r"""
 import sys, torch
 torch.set_num_threads(1)
-from torchcrack import config
+from torchcrack.run import config
 from torchcrack.bench import expert
 from torchcrack.run.chunk import lattice_of
 cfg = config.load(sys.argv[1])
@@ -38,8 +39,24 @@ print(len(members))
 """
 
 
+def _subreaper() -> bool:
+    """Make this process the reaper of its orphaned descendants (Linux prctl PR_SET_CHILD_SUBREAPER),
+    so that their CPU reaches RUSAGE_CHILDREN. A pool's processes are forked by a fork server whose
+    parent is the run, which ends before its server: the server, with its reaped workers' CPU, is then
+    this process's to wait for, instead of init's."""
+    import ctypes
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+SUBREAPER = sys.platform == "linux" and _subreaper()
+
+
 def timed(commands: list[list[str]]) -> tuple[float, float]:
-    """(wall, CPU) seconds of the commands run side by side, CPU summed over their process trees."""
+    """(wall, CPU) seconds of the commands run side by side, CPU summed over their process trees
+    (every descendant, the orphans this subreaper adopts included)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     procs = [subprocess.Popen(c, stdout=subprocess.DEVNULL) for c in commands]
@@ -47,12 +64,23 @@ def timed(commands: list[list[str]]) -> tuple[float, float]:
         if p.wait() != 0:
             raise SystemExit(f"failed: {' '.join(p.args)}")
     wall = time.perf_counter() - t0
+    while True:                        # the adopted orphans (a fork server, a resource tracker) end
+        try:
+            os.waitpid(-1, 0)
+        except ChildProcessError:
+            break
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def main() -> None:
     from torchcrack.run import config
+    if not SUBREAPER:
+        print("note: not a subreaper here (Linux only): a pool's CPU may be undercounted", file=sys.stderr)
+    if sys.argv[1:2] == ["--"]:           # time one command: python benchmarks/dataset_workload.py -- CMD ...
+        wall, cpu = timed([sys.argv[2:]])
+        print(f"wall {wall:.1f} s, CPU {cpu:.1f} s (user + system, every process)")
+        return
     path = sys.argv[1] if len(sys.argv) > 1 else "configs/dataset_small.toml"
     layers = len(config.load(path).members())
     tc = [sys.executable, "-m", "torchcrack", "run", path, "--quiet"]

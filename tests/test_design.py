@@ -5,7 +5,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from torchcrack.run import config, rundir
+from torchcrack.run import chunk, config, rundir
 from torchcrack.data import design
 
 from resume_sweep import _files  # noqa: E402  (every output file but the manifest)
@@ -45,7 +45,7 @@ def test_random_members_depend_on_root_and_index_alone():
     assert [(m["Cs"], m["tau"], m["seed"]) for m in with_mu.members()] == [(m["Cs"], m["tau"], m["seed"]) for m in small]
     # chunking over workers regroups members but does not change them
     for w in (1, 3):
-        regrouped = sorted((m for _, g in rundir._chunks(big, w) for m in g), key=lambda m: m["member"])
+        regrouped = sorted((m for c in chunk.plan(big, len(big), w) for m in c.members), key=lambda m: m["member"])
         assert regrouped == big
 
 
@@ -64,7 +64,6 @@ def test_random_members_cover_their_ranges():
 def test_random_members_share_a_lattice_and_batch_unless_seeds_are_listed():
     """Issue 24, item 6: a random design runs in batches; ``[sweep] seed = [...]`` deals lattice
     seeds round robin (member i: seed[i % k]), independent of N, each seed's members batched."""
-    from torchcrack.run import chunk
     shared = cfg_of(RANDOM.format(N=40)).members()
     assert len(chunk.plan(shared, 16, 1)) == 3                      # 40 layers in batches of 16, 16, 8
     text = RANDOM.format(N=40).replace("root_seed = 7", "root_seed = 7\nseed = [5, 6, 9]")
@@ -113,16 +112,22 @@ def test_bad_design_exits_2_naming_the_key(rejects, text, key):
 
 def test_chunks_are_dealt_strided_and_old_run_directories_keep_theirs(tmp_path, monkeypatch):
     """chunk.plan deals a seed's members to its chunks strided (a sweep in design order spreads
-    its costly end over the workers), at most batch_size each, every member once, per seed;
-    a new run records the layout, and a run directory without it (made before) resumes with
-    the contiguous chunks its checkpoints belong to."""
+    its costly end over the workers), at most batch_size each, every member once, per seed; the
+    pooled plan splits a seed only while the run has fewer chunks than workers, the strided plan
+    of older run directories every seed into workers parts; a new run records the layout, and a
+    run directory without it (made before) resumes with the contiguous chunks its checkpoints
+    belong to."""
     import json
-    from torchcrack.run import chunk
     ms = [dict(member=i, mu=1.0, tau=0.01, Cs=0.1 * i, seed=i // 8) for i in range(11)]
     ids = lambda cs: [[m["member"] for m in c.members] for c in cs]
     assert ids(chunk.plan(ms, 3)) == [[0, 3, 6], [1, 4, 7], [2, 5], [8, 9, 10]]
     assert ids(chunk.plan(ms, 3, layout="contiguous")) == [[0, 1, 2], [3, 4, 5], [6, 7], [8, 9, 10]]
-    assert ids(chunk.plan(ms, 16, workers=2)) == [[0, 2, 4, 6], [1, 3, 5, 7], [8, 10], [9]]
+    assert ids(chunk.plan(ms, 16, workers=2)) == [list(range(8)), [8, 9, 10]]          # two seeds, two workers
+    assert ids(chunk.plan(ms, 16, workers=3)) == [[0, 2, 4, 6], [1, 3, 5, 7], [8, 9, 10]]
+    assert ids(chunk.plan(ms, 16, workers=2, layout="strided")) == [[0, 2, 4, 6], [1, 3, 5, 7], [8, 10], [9]]
+    one = [dict(m, seed=0) for m in ms]
+    assert ids(chunk.plan(one, 16, workers=2)) == [[0, 2, 4, 6, 8, 10], [1, 3, 5, 7, 9]]
+    assert ids(chunk.plan(one[:3], 16, workers=8)) == [[0], [1], [2]]                  # no empty chunk
     with pytest.raises(ValueError, match="layout"):
         chunk.plan(ms, 3, layout="random")
     cfg = config.from_dict({"lattice": {"n": 8, "L": 6.0}, "run": {"C_end": 0.05, "images": False, "batch_size": 2},
@@ -134,10 +139,10 @@ def test_chunks_are_dealt_strided_and_old_run_directories_keep_theirs(tmp_path, 
     out = rundir.run(cfg, tmp_path / "r")
     files = _files(out)
     man = json.loads((out / "manifest.json").read_text())
-    assert man["plan"] == "strided" and seen == ["strided"]
+    assert man["plan"] == "pooled" and seen == ["pooled"]
     del man["plan"]
     man["status"] = "interrupted"
     (out / "manifest.json").write_text(json.dumps(man))
     rundir.resume(out)                   # as a run made before the key: its chunks again, contiguous
-    assert seen == ["strided", "contiguous"]
+    assert seen == ["pooled", "contiguous"]
     assert _files(out) == files          # the same outputs either way

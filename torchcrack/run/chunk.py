@@ -36,7 +36,7 @@ class Chunk:
     members: tuple[dict, ...]
 
 
-LAYOUTS = ("strided", "contiguous")
+LAYOUTS = ("pooled", "strided", "contiguous")
 LAYOUT = LAYOUTS[0]          # new runs' (rundir records it in the manifest)
 
 
@@ -60,24 +60,35 @@ def auto_batch(sites: int) -> int:
 
 
 def plan(members: list[dict], batch_size: int, workers: int = 1, layout: str = LAYOUT) -> list[Chunk]:
-    """Chunks of at most ``batch_size`` layers per seed (and at least ``workers`` parts per seed).
+    """Chunks of at most ``batch_size`` layers of one seed each, every member once.
 
-    ``layout``: how a seed's members are dealt to its k chunks. ``"strided"`` (the default): chunk j
-    takes members j, j + k, j + 2k, ..., so a sweep in design order (Cs rising, where the cost
-    of a layer rises with Cs) gives each worker a like share of cheap and costly layers;
-    ``"contiguous"``: consecutive runs of members, the plan of run directories made before
-    the layout was recorded (rundir keeps their plan: a checkpoint belongs to its chunk)."""
+    ``layout``: how many chunks a seed gets and how its members are dealt to them.
+    ``"pooled"`` (the default): a seed gets as few chunks as ``batch_size`` allows, more only while
+    the run has fewer than ``workers`` chunks in all (the seed whose chunks are largest is split
+    further), so the workers run the largest batches that keep them all busy (a batch of 8 layers
+    at n = 40 costs 0.79x the CPU per layer of two batches of 4: docs/performance.md, "Workers and
+    threads"); its members are dealt strided: chunk j takes members j, j + k, j + 2k, ..., so a
+    sweep in design order (Cs rising, where the cost of a layer rises with Cs) gives each chunk a
+    like share of cheap and costly layers. ``"strided"``: the same dealing, every seed split into
+    at least ``workers`` chunks, and ``"contiguous"``: consecutive runs of members in chunks of
+    that size; the plans of run directories made before (rundir keeps a run's plan: a checkpoint
+    belongs to its chunk)."""
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
+    groups = [[m for m in members if m["seed"] == seed] for seed in dict.fromkeys(m["seed"] for m in members)]
+    if layout == "pooled":
+        sizes = [min(batch_size, len(g)) for g in groups]
+        while sum(-(-len(g) // z) for g, z in zip(groups, sizes)) < workers and max(sizes) > 1:
+            sizes[sizes.index(max(sizes))] -= 1          # the largest chunks, the first seed on a tie
+    else:
+        sizes = [min(batch_size, -(-len(g) // min(workers, len(g)))) for g in groups]
     out: list[Chunk] = []
-    for seed in dict.fromkeys(m["seed"] for m in members):
-        group = [m for m in members if m["seed"] == seed]
-        size = min(batch_size, -(-len(group) // min(workers, len(group))))
+    for group, size in zip(groups, sizes):
         k = -(-len(group) // size)
         parts = [group[i:i + size] for i in range(0, len(group), size)] if layout == "contiguous" else \
             [group[j::k] for j in range(k)]
         for part in parts:
-            out.append(Chunk(len(out), seed, tuple(part)))
+            out.append(Chunk(len(out), group[0]["seed"], tuple(part)))
     return out
 
 

@@ -10,7 +10,7 @@ the next one with their rows and snapshots, so the driver alone writes the run d
 same checkpoint.
 
 - ``"local"``: in this process, one task at a time (``workers = 1``), or a pool of
-  ``workers`` spawned processes (``workers = 0``, the default, is resolved by the run
+  ``workers`` processes (forked by a fork server that has imported torch, :func:`context`) (``workers = 0``, the default, is resolved by the run
   directory with :func:`auto_workers`); a pool broken by a killed process is rebuilt and its
   unfinished tasks submitted again.
 - ``"dask"``: ``dask.distributed`` (``pip install "torchcrack[dask]"``) on the scheduler at
@@ -124,14 +124,27 @@ ORPHAN_POLL = 0.5       # s between a pool process's looks at its parent
 
 
 def watch_parent(parent: int, every: float = ORPHAN_POLL) -> None:
-    """End this process (exit 1) within ``every`` seconds of its parent ``parent``'s death.
+    """End this process (exit 1) within ``every`` seconds of the driver ``parent``'s death.
 
     A driver killed by SIGKILL cannot shut its pool down, and nothing else would end the pool's
     processes: a worker waits on a queue whose pipe it holds both ends of, the manager serves
-    forever, and both keep the driver's stdout and stderr open. On its parent's death a process
-    is given to another parent (init or a subreaper), which this daemon thread sees in getppid."""
+    forever, and both keep the driver's stdout and stderr open. This daemon thread ends the
+    process when its own parent changes (a spawned process's parent is the driver; a process
+    forked by the fork server has the server, which ends with the driver: either way, on that
+    death it is given to init or a subreaper, which getppid shows) or the driver is gone."""
+    start = os.getppid()
+
+    def alive(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+
     def loop():
-        while os.getppid() == parent:
+        while os.getppid() == start and alive(parent):
             time.sleep(every)
         os._exit(1)
     threading.Thread(target=loop, name="torchcrack-orphan-watch", daemon=True).start()
@@ -151,8 +164,26 @@ def dask_setup(worker) -> None:
     _ignore_sigint()
 
 
+# what a fork server imports once, so that each pool process it forks starts with torch and the
+# simulator loaded instead of importing them itself (about 4 s of CPU a process here)
+PRELOAD = ["torchcrack.run.chunk", "torchcrack.run.executor"]
+
+
+def context():
+    """The multiprocessing context of a pool: a fork server that has imported :data:`PRELOAD`
+    where the platform has one (Linux, macOS), else spawn. Never a plain fork of the driver:
+    forking after torch's OpenMP threads have started is unsafe, and the fork server forks from
+    a process that imported torch but ran nothing."""
+    import multiprocessing as mp
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(PRELOAD)
+    return ctx
+
+
 class Pool(Executor):
-    """``workers`` spawned processes (fork after torch/OpenMP start-up is unsafe), one slot each.
+    """``workers`` processes forked by a fork server (:func:`context`), one slot each.
 
     A key keeps its slot (its process) from one task to the next, so a chunk's next segment
     finds the relaxation its last one left there (stepping._continued) instead of replaying
@@ -160,8 +191,7 @@ class Pool(Executor):
     whose process died is rebuilt and its task submitted again."""
 
     def __init__(self, workers: int):
-        import multiprocessing as mp
-        self.ctx = mp.get_context("spawn")
+        self.ctx = context()
         self.capacity = workers
         from multiprocessing.managers import SyncManager
         self.manager = SyncManager(ctx=self.ctx)
@@ -371,7 +401,7 @@ class Dask(Executor):
 
 
 # below this much work (layers x sites x C_end) a run stays in one process: starting a pool
-# costs about 3 s here (a spawned process imports torch, then builds its lattice), and on
+# costs about 3 s here (its fork server imports torch, each process builds its lattice), and on
 # 2 cores a second process gave 0.74-0.90x the wall time of one at 90,240 (16 layers
 # of n = 40 to C = 3: docs/performance.md, "Workers and threads"), about 40 s in one process
 AUTO_MIN_WORK = 50_000

@@ -59,11 +59,6 @@ def default_out(cfg: config_mod.Config, root: str | Path = "runs") -> Path:
     return Path(root) / f"{cfg.run.name}_{datetime.now(timezone.utc):%Y%m%d-%H%M%S}"
 
 
-def _chunks(members: list[dict], workers: int) -> list[tuple[int, list[dict]]]:
-    """(seed, members) batches: one per seed, each split into up to ``workers`` parts."""
-    return [(c.seed, list(c.members)) for c in chunk_mod.plan(members, len(members) or 1, workers)]
-
-
 def _settings_diff(old: config_mod.Config, new: config_mod.Config) -> list[str]:
     """``table.key`` of every value that differs between two configs, less the HOW_KEYS."""
     out = []
