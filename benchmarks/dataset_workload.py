@@ -6,12 +6,17 @@ Rows, each a fresh subprocess (or two) timed from here (wall; user + system CPU 
 - ``torchcrack, one process``: the same with ``--set run.workers=1``;
 - ``expert, one process``: ``torchcrack.bench.expert.simulate`` (numpy + one CHOLMOD factor, a rank-3
   downdate per break, one solve per trial) on each member's lattice and parameters, one after another;
-- ``expert, 2 processes``: the members split in two halves, run side by side (the wall-time bar).
+- ``expert, 2 processes``: the members split in two halves, run side by side (the wall-time bar);
+- with ``--baseline CHECKOUT``, first ``baseline checkout, default executor``: the same run with
+  another checkout's torchcrack (PYTHONPATH), the before of a change measured beside its after.
+CPU counts every process of a run: this script makes itself the subreaper of its descendants, so
+a pool's fork server (which the run leaves behind as it ends) and its workers are counted too.
 torchcrack also writes its snapshots, images and dataset; the expert script only simulates. The
 ratio columns compare CPU per layer with the expert's one process, and wall time with the expert's
 two processes. Needs scikit-sparse (CHOLMOD) for the expert.
 
-    python benchmarks/dataset_workload.py [CONFIG]      # default configs/dataset_small.toml
+    python benchmarks/dataset_workload.py [CONFIG] [--set KEY=VALUE ...] [--baseline CHECKOUT]
+                                                        # default configs/dataset_small.toml
     python benchmarks/dataset_workload.py -- CMD ...    # wall and CPU of one command, every process counted
 """
 from __future__ import annotations
@@ -22,7 +27,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 EXPERT = r"""
 import sys, torch
@@ -30,7 +34,7 @@ torch.set_num_threads(1)
 from torchcrack.run import config
 from torchcrack.bench import expert
 from torchcrack.run.chunk import lattice_of
-cfg = config.load(sys.argv[1])
+cfg = config.load(sys.argv[1], sys.argv[4:])
 members = cfg.members()[int(sys.argv[2])::int(sys.argv[3])]
 for m in members:
     expert.simulate(lattice_of(cfg.lattice, m["seed"]), m["mu"], m["tau"], m["Cs"], cfg.run.C_end,
@@ -54,12 +58,12 @@ def _subreaper() -> bool:
 SUBREAPER = sys.platform == "linux" and _subreaper()
 
 
-def timed(commands: list[list[str]]) -> tuple[float, float]:
+def timed(commands: list[list[str]], env: dict | None = None) -> tuple[float, float]:
     """(wall, CPU) seconds of the commands run side by side, CPU summed over their process trees
     (every descendant, the orphans this subreaper adopts included)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    procs = [subprocess.Popen(c, stdout=subprocess.DEVNULL) for c in commands]
+    procs = [subprocess.Popen(c, stdout=subprocess.DEVNULL, env=env) for c in commands]
     for p in procs:
         if p.wait() != 0:
             raise SystemExit(f"failed: {' '.join(p.args)}")
@@ -74,6 +78,7 @@ def timed(commands: list[list[str]]) -> tuple[float, float]:
 
 
 def main() -> None:
+    import argparse
     from torchcrack.run import config
     if not SUBREAPER:
         print("note: not a subreaper here (Linux only): a pool's CPU may be undercounted", file=sys.stderr)
@@ -81,17 +86,31 @@ def main() -> None:
         wall, cpu = timed([sys.argv[2:]])
         print(f"wall {wall:.1f} s, CPU {cpu:.1f} s (user + system, every process)")
         return
-    path = sys.argv[1] if len(sys.argv) > 1 else "configs/dataset_small.toml"
-    layers = len(config.load(path).members())
-    tc = [sys.executable, "-m", "torchcrack", "run", path, "--quiet"]
+    ap = argparse.ArgumentParser(description="a dataset design by torchcrack beside the expert script")
+    ap.add_argument("config", nargs="?", default="configs/dataset_small.toml")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="config overrides for every row (e.g. lattice.n=20)")
+    ap.add_argument("--baseline", metavar="CHECKOUT",
+                    help="another checkout of torchcrack: its default executor as one more row (PYTHONPATH)")
+    args = ap.parse_args()
+    path, sets = args.config, [a for kv in args.set for a in ("--set", kv)]
+    layers = len(config.load(path, args.set).members())
+    tc = [sys.executable, "-m", "torchcrack", "run", path, "--quiet", *sets]
+    expert = [sys.executable, "-c", EXPERT, path]
     with tempfile.TemporaryDirectory() as tmp:
-        rows = [("torchcrack, default executor", timed([tc + ["--out", os.path.join(tmp, "a")]])),
-                ("torchcrack, one process", timed([tc + ["--out", os.path.join(tmp, "b"), "--set", "run.workers=1"]])),
-                ("expert, one process", timed([[sys.executable, "-c", EXPERT, path, "0", "1"]])),
-                ("expert, 2 processes", timed([[sys.executable, "-c", EXPERT, path, str(k), "2"] for k in (0, 1)]))]
-    cpu_bar = rows[2][1][1] / layers
-    wall_bar = rows[3][1][0] / layers
-    print(f"{path}: {layers} layers; CPU ratio against the expert's one process, wall ratio against its two")
+        rows = []
+        if args.baseline:
+            env = dict(os.environ, PYTHONPATH=os.path.abspath(args.baseline))
+            rows.append(("baseline checkout, default executor",
+                         timed([tc + ["--out", os.path.join(tmp, "base")]], env)))
+        rows += [("torchcrack, default executor", timed([tc + ["--out", os.path.join(tmp, "a")]])),
+                 ("torchcrack, one process", timed([tc + ["--out", os.path.join(tmp, "b"), "--set", "run.workers=1"]])),
+                 ("expert, one process", timed([expert + ["0", "1", *args.set]])),
+                 ("expert, 2 processes", timed([expert + [str(k), "2", *args.set] for k in (0, 1)]))]
+    cpu_bar = rows[-2][1][1] / layers
+    wall_bar = rows[-1][1][0] / layers
+    print(f"{path} {' '.join(args.set)}: {layers} layers; CPU ratio against the expert's one process, "
+          f"wall ratio against its two")
     print("| run | wall s | CPU s | wall s per layer | CPU s per layer | CPU ratio | wall ratio |")
     print("|---|---|---|---|---|---|---|")
     for name, (wall, cpu) in rows:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import itertools
 import os
 import threading
+from pathlib import Path
 import time
 from typing import Any, Callable, Iterator
 
@@ -130,8 +131,9 @@ def watch_parent(parent: int, every: float = ORPHAN_POLL) -> None:
     processes: a worker waits on a queue whose pipe it holds both ends of, the manager serves
     forever, and both keep the driver's stdout and stderr open. This daemon thread ends the
     process when its own parent changes (a spawned process's parent is the driver; a process
-    forked by the fork server has the server, which ends with the driver: either way, on that
-    death it is given to init or a subreaper, which getppid shows) or the driver is gone."""
+    forked by the fork server has the server: on that death it is given to init or a subreaper,
+    which getppid shows) or the driver is gone or a zombie. The fork server does not end before
+    its children: each holds the pipe whose end it waits for, so these watch the driver itself."""
     start = os.getppid()
 
     def alive(pid: int) -> bool:
@@ -141,7 +143,10 @@ def watch_parent(parent: int, every: float = ORPHAN_POLL) -> None:
             return False
         except PermissionError:
             return True
-        return True
+        try:               # a killed driver its parent has not waited for yet is a zombie (Linux)
+            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        except (OSError, IndexError):
+            return True
 
     def loop():
         while os.getppid() == start and alive(parent):
@@ -150,9 +155,14 @@ def watch_parent(parent: int, every: float = ORPHAN_POLL) -> None:
     threading.Thread(target=loop, name="torchcrack-orphan-watch", daemon=True).start()
 
 
-def _pool_process(parent: int) -> None:
-    """Initializer of a pool's worker processes (and of its manager)."""
+def _pool_process(parent: int, environ: dict | None = None) -> None:
+    """Initializer of a pool's worker processes (and of its manager). ``environ``: the driver's
+    environment when it made the pool, which a process forked by the fork server (started with
+    the environment of its own day) takes over, as a spawned one would have it."""
     _ignore_sigint()
+    if environ is not None and environ != dict(os.environ):
+        os.environ.clear()
+        os.environ.update(environ)
     watch_parent(parent)
 
 
@@ -170,12 +180,13 @@ PRELOAD = ["torchcrack.run.chunk", "torchcrack.run.executor"]
 
 
 def context():
-    """The multiprocessing context of a pool: a fork server that has imported :data:`PRELOAD`
-    where the platform has one (Linux, macOS), else spawn. Never a plain fork of the driver:
-    forking after torch's OpenMP threads have started is unsafe, and the fork server forks from
-    a process that imported torch but ran nothing."""
+    """The multiprocessing context of a pool: on Linux a fork server that has imported
+    :data:`PRELOAD`, elsewhere spawn (:func:`watch_parent` tells a killed driver from a live one
+    by /proc there). Never a plain fork of the driver: forking after torch's OpenMP threads have
+    started is unsafe, and the fork server forks from a process that imported torch but ran nothing."""
     import multiprocessing as mp
-    if "forkserver" not in mp.get_all_start_methods():
+    import sys
+    if sys.platform != "linux" or "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
     ctx.set_forkserver_preload(PRELOAD)
@@ -195,7 +206,7 @@ class Pool(Executor):
         self.capacity = workers
         from multiprocessing.managers import SyncManager
         self.manager = SyncManager(ctx=self.ctx)
-        self.manager.start(_pool_process, (os.getpid(),))
+        self.manager.start(_pool_process, (os.getpid(), dict(os.environ)))
         self.stop = self.manager.Event()
         self.queue = self.manager.Queue()
         self._progress: dict = {}
@@ -207,7 +218,8 @@ class Pool(Executor):
 
     def _new_pool(self):
         from concurrent.futures import ProcessPoolExecutor
-        return ProcessPoolExecutor(1, mp_context=self.ctx, initializer=_pool_process, initargs=(os.getpid(),))
+        return ProcessPoolExecutor(1, mp_context=self.ctx, initializer=_pool_process,
+                                   initargs=(os.getpid(), dict(os.environ)))
 
     def _slot(self, key) -> int:
         if key not in self.slot_of:
