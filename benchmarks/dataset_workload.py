@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -58,12 +59,12 @@ def _subreaper() -> bool:
 SUBREAPER = sys.platform == "linux" and _subreaper()
 
 
-def timed(commands: list[list[str]], env: dict | None = None) -> tuple[float, float]:
+def timed(commands: list[list[str]], env: dict | None = None, cwd: str | None = None) -> tuple[float, float]:
     """(wall, CPU) seconds of the commands run side by side, CPU summed over their process trees
     (every descendant, the orphans this subreaper adopts included)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    procs = [subprocess.Popen(c, stdout=subprocess.DEVNULL, env=env) for c in commands]
+    procs = [subprocess.Popen(c, stdout=subprocess.DEVNULL, env=env, cwd=cwd) for c in commands]
     for p in procs:
         if p.wait() != 0:
             raise SystemExit(f"failed: {' '.join(p.args)}")
@@ -90,6 +91,7 @@ def main() -> None:
     ap.add_argument("config", nargs="?", default="configs/dataset_small.toml")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="config overrides for every row (e.g. lattice.n=20)")
+    ap.add_argument("--repeat", type=int, default=2, help="times each row runs, alternating the order (default 2)")
     ap.add_argument("--baseline", metavar="CHECKOUT",
                     help="another checkout of torchcrack: its default executor as one more row (PYTHONPATH)")
     args = ap.parse_args()
@@ -97,25 +99,37 @@ def main() -> None:
     layers = len(config.load(path, args.set).members())
     tc = [sys.executable, "-m", "torchcrack", "run", path, "--quiet", *sets]
     expert = [sys.executable, "-c", EXPERT, path]
+    runs = []
+    if args.baseline:
+        # run from the checkout: python -m puts the working directory before PYTHONPATH
+        base = os.path.abspath(args.baseline)
+        cmd = [sys.executable, "-m", "torchcrack", "run", os.path.abspath(path), "--quiet", *sets]
+        runs.append(("baseline checkout, default executor",
+                     lambda out: timed([cmd + ["--out", out]], dict(os.environ, PYTHONPATH=base), base)))
+    runs += [("torchcrack, default executor", lambda out: timed([tc + ["--out", out]])),
+             ("torchcrack, one process", lambda out: timed([tc + ["--out", out, "--set", "run.workers=1"]])),
+             ("expert, one process", lambda out: timed([expert + ["0", "1", *args.set]])),
+             ("expert, 2 processes", lambda out: timed([expert + [str(k), "2", *args.set] for k in (0, 1)]))]
+    # the rows forward, then backward: a machine whose speed drifts within minutes shows it in the pairs
+    results: dict[str, list] = {name: [] for name, _ in runs}
     with tempfile.TemporaryDirectory() as tmp:
-        rows = []
-        if args.baseline:
-            env = dict(os.environ, PYTHONPATH=os.path.abspath(args.baseline))
-            rows.append(("baseline checkout, default executor",
-                         timed([tc + ["--out", os.path.join(tmp, "base")]], env)))
-        rows += [("torchcrack, default executor", timed([tc + ["--out", os.path.join(tmp, "a")]])),
-                 ("torchcrack, one process", timed([tc + ["--out", os.path.join(tmp, "b"), "--set", "run.workers=1"]])),
-                 ("expert, one process", timed([expert + ["0", "1", *args.set]])),
-                 ("expert, 2 processes", timed([expert + [str(k), "2", *args.set] for k in (0, 1)]))]
-    cpu_bar = rows[-2][1][1] / layers
-    wall_bar = rows[-1][1][0] / layers
+        for r in range(args.repeat):
+            for i, (name, fn) in enumerate(runs if r % 2 == 0 else runs[::-1]):
+                out = os.path.join(tmp, f"r{r}-{i}")
+                results[name].append(fn(out))
+                shutil.rmtree(out, ignore_errors=True)
     print(f"{path} {' '.join(args.set)}: {layers} layers; CPU ratio against the expert's one process, "
-          f"wall ratio against its two")
+          f"wall ratio against its two, of the same repetition (rows forward, then backward: a / b / ...)")
     print("| run | wall s | CPU s | wall s per layer | CPU s per layer | CPU ratio | wall ratio |")
     print("|---|---|---|---|---|---|---|")
-    for name, (wall, cpu) in rows:
-        print(f"| {name} | {wall:.1f} | {cpu:.1f} | {wall / layers:.2f} | {cpu / layers:.2f} | "
-              f"{cpu / layers / cpu_bar:.2f} | {wall / layers / wall_bar:.2f} |")
+    cpu_bar = [c / layers for _, c in results["expert, one process"]]
+    wall_bar = [w / layers for w, _ in results["expert, 2 processes"]]
+    j = lambda xs, f: " / ".join(f"{x:{f}}" for x in xs)
+    for name, got in results.items():
+        wall, cpu = [w for w, _ in got], [c for _, c in got]
+        print(f"| {name} | {j(wall, '.1f')} | {j(cpu, '.1f')} | {j([w / layers for w in wall], '.2f')} | "
+              f"{j([c / layers for c in cpu], '.2f')} | {j([c / layers / b for c, b in zip(cpu, cpu_bar)], '.2f')} | "
+              f"{j([w / layers / b for w, b in zip(wall, wall_bar)], '.2f')} |")
 
 
 if __name__ == "__main__":
