@@ -10,9 +10,9 @@ the next one with their rows and snapshots, so the driver alone writes the run d
 same checkpoint.
 
 - ``"local"``: in this process, one task at a time (``workers = 1``), or a pool of
-  ``workers`` processes (forked by a fork server that has imported torch, :func:`context`) (``workers = 0``, the default, is resolved by the run
-  directory with :func:`auto_workers`); a pool broken by a killed process is rebuilt and its
-  unfinished tasks submitted again.
+  ``workers`` processes forked by a fork server that has imported torch (:func:`context`;
+  ``workers = 0``, the default, is resolved by the run directory with :func:`auto_workers`);
+  a pool broken by a killed process is rebuilt and its unfinished tasks submitted again.
 - ``"dask"``: ``dask.distributed`` (``pip install "torchcrack[dask]"``) on the scheduler at
   ``[run] scheduler`` (``tcp://host:8786``), or on a ``LocalCluster`` of ``workers``
   processes with one thread each when no address is given (:func:`local_cluster`: loopback
@@ -30,8 +30,8 @@ from __future__ import annotations
 import itertools
 import os
 import threading
-from pathlib import Path
 import time
+from pathlib import Path
 from typing import Any, Callable, Iterator
 
 EXECUTORS = ("local", "dask")
