@@ -31,7 +31,6 @@ import itertools
 import os
 import threading
 import time
-from pathlib import Path
 from typing import Any, Callable, Iterator
 
 EXECUTORS = ("local", "dask")
@@ -134,22 +133,11 @@ def watch_parent(parent: int, every: float = ORPHAN_POLL) -> None:
     forked by the fork server has the server: on that death it is given to init or a subreaper,
     which getppid shows) or the driver is gone or a zombie. The fork server does not end before
     its children: each holds the pipe whose end it waits for, so these watch the driver itself."""
+    from .runlock import pid_alive           # a zombie counts as gone (Linux's /proc)
     start = os.getppid()
 
-    def alive(pid: int) -> bool:
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:
-            return True
-        try:               # a killed driver its parent has not waited for yet is a zombie (Linux)
-            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-        except (OSError, IndexError):
-            return True
-
     def loop():
-        while os.getppid() == start and alive(parent):
+        while os.getppid() == start and pid_alive(parent):
             time.sleep(every)
         os._exit(1)
     threading.Thread(target=loop, name="torchcrack-orphan-watch", daemon=True).start()
