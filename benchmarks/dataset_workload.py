@@ -9,13 +9,16 @@ Rows, each a fresh subprocess (or two) timed from here (wall; user + system CPU 
 - ``expert, 2 processes``: the members split in two halves, run side by side (the wall-time bar);
 - with ``--baseline CHECKOUT``, first ``baseline checkout, default executor``: the same run with
   another checkout's torchcrack (PYTHONPATH), the before of a change measured beside its after.
-CPU counts every process of a run: this script makes itself the subreaper of its descendants, so
+With ``--split``, one more run of one process under cProfile, and where its CPU goes (the loop, the
+factor solves, segment writes, dataset samples, their statistics and PNGs, the dataset's finishing,
+start-up); the pool's share is the default row's CPU less the one-process row's, printed below the
+table. CPU counts every process of a run: this script makes itself the subreaper of its descendants, so
 a pool's fork server (which the run leaves behind as it ends) and its workers are counted too.
 torchcrack also writes its snapshots, images and dataset; the expert script only simulates. The
 ratio columns compare CPU per layer with the expert's one process, and wall time with the expert's
 two processes. Needs scikit-sparse (CHOLMOD) for the expert.
 
-    python benchmarks/dataset_workload.py [CONFIG] [--set KEY=VALUE ...] [--baseline CHECKOUT]
+    python benchmarks/dataset_workload.py [CONFIG] [--set KEY=VALUE ...] [--baseline CHECKOUT] [--split]
                                                         # default configs/dataset_small.toml
     python benchmarks/dataset_workload.py -- CMD ...    # wall and CPU of one command, every process counted
 """
@@ -92,6 +95,7 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="config overrides for every row (e.g. lattice.n=20)")
     ap.add_argument("--repeat", type=int, default=2, help="times each row runs, alternating the order (default 2)")
+    ap.add_argument("--split", action="store_true", help="also profile one process and print where its CPU goes")
     ap.add_argument("--baseline", metavar="CHECKOUT",
                     help="another checkout of torchcrack: its default executor as one more row (PYTHONPATH)")
     args = ap.parse_args()
@@ -130,6 +134,46 @@ def main() -> None:
         print(f"| {name} | {j(wall, '.1f')} | {j(cpu, '.1f')} | {j([w / layers for w in wall], '.2f')} | "
               f"{j([c / layers for c in cpu], '.2f')} | {j([c / layers / b for c, b in zip(cpu, cpu_bar)], '.2f')} | "
               f"{j([w / layers / b for w, b in zip(wall, wall_bar)], '.2f')} |")
+    pool = [d[1] - o[1] for d, o in zip(results["torchcrack, default executor"], results["torchcrack, one process"])]
+    print(f"\nThe pool's CPU over one process: {j(pool, '.1f')} s")
+    if args.split:
+        split(path, sets)
+
+
+# (label, pstats function key: file suffix, function name) of the one-process split; cumulative times
+SPLIT = [("simulate (the loop)", ("loop/stepping.py", "simulate")),
+         ("  factor solves", ("linalg/solvers.py", "solve")),
+         ("segment writes (rows, snapshots, images, samples)", ("run/rundir.py", "_record")),
+         ("  dataset samples (writer.add)", ("data/writer.py", "add")),
+         ("    statistics of a snapshot", ("data/statistics.py", "snapshot")),
+         ("    PNG images", ("data/writer.py", "write_png")),
+         ("dataset finishing (metadata, series, overview, card)", ("run/rundir.py", "_finish")),
+         ("the run in all (rundir.run)", ("run/rundir.py", "run"))]
+
+
+def split(path: str, sets: list[str]) -> None:
+    """Where one process's CPU goes (cProfile of ``torchcrack run --set run.workers=1``), as shares."""
+    import pstats
+    with tempfile.TemporaryDirectory() as tmp:
+        prof = os.path.join(tmp, "run.prof")
+        subprocess.run([sys.executable, "-m", "cProfile", "-o", prof, "-m", "torchcrack", "run", path, "--quiet",
+                        *sets, "--set", "run.workers=1", "--out", os.path.join(tmp, "run")],
+                       check=True, stdout=subprocess.DEVNULL)
+        st = pstats.Stats(prof)
+        total = st.total_tt
+        cum: dict = {}
+        for (file, _, name), (_, _, _, ct, _) in st.stats.items():
+            for label, (suffix, fn) in SPLIT:
+                if name == fn and file.replace(os.sep, "/").endswith(suffix):
+                    cum[label] = cum.get(label, 0.0) + ct
+    print(f"\nWhere one process's CPU goes (cProfile, {total:.1f} s under the profiler):")
+    print("| part | s | share |")
+    print("|---|---|---|")
+    for label, _ in SPLIT:
+        v = cum.get(label, 0.0)
+        print(f"| {label} | {v:.1f} | {v / total:.0%} |")
+    rest = total - cum.get("the run in all (rundir.run)", 0.0)
+    print(f"| start-up (imports, config, the command line) | {rest:.1f} | {rest / total:.0%} |")
 
 
 if __name__ == "__main__":
