@@ -9,6 +9,10 @@ Rows, each a fresh subprocess (or two) timed from here (wall; user + system CPU 
 - ``expert, 2 processes``: the members split in two halves, run side by side (the wall-time bar);
 - with ``--baseline CHECKOUT``, first ``baseline checkout, default executor``: the same run with
   another checkout's torchcrack (PYTHONPATH), the before of a change measured beside its after.
+``--rows`` picks the rows (``default,one,expert,expert2``: a long design without its slowest). With
+``--scaling PNG``, instead of the table, how the cost per layer grows: the design at n = 20, 40 and 60
+to its C_end, and at its n to C_end = 1 and 2 (snapshots past C_end dropped), each point the default
+executor beside the expert's one and two processes, a table and a log-log plot to PNG.
 With ``--split``, one more run of one process under cProfile, and where its CPU goes (the loop, the
 factor solves, segment writes, dataset samples, their statistics and PNGs, the dataset's finishing,
 start-up); the pool's share is the default row's CPU less the one-process row's, printed below the
@@ -19,7 +23,9 @@ ratio columns compare CPU per layer with the expert's one process, and wall time
 two processes. Needs scikit-sparse (CHOLMOD) for the expert.
 
     python benchmarks/dataset_workload.py [CONFIG] [--set KEY=VALUE ...] [--baseline CHECKOUT] [--split]
+                                          [--rows default,one,expert,expert2] [--repeat K]
                                                         # default configs/dataset_small.toml
+    python benchmarks/dataset_workload.py [CONFIG] --scaling docs/img/dataset_scaling.png
     python benchmarks/dataset_workload.py -- CMD ...    # wall and CPU of one command, every process counted
 """
 from __future__ import annotations
@@ -98,7 +104,15 @@ def main() -> None:
     ap.add_argument("--split", action="store_true", help="also profile one process and print where its CPU goes")
     ap.add_argument("--baseline", metavar="CHECKOUT",
                     help="another checkout of torchcrack: its default executor as one more row (PYTHONPATH)")
+    ap.add_argument("--rows", default=",".join(ROWS), help=f"the rows to run, of {','.join(ROWS)} (default all)")
+    ap.add_argument("--scaling", metavar="PNG", help="the cost per layer against n and C_end, plotted to PNG")
     args = ap.parse_args()
+    rows = args.rows.split(",")
+    if unknown := [r for r in rows if r not in ROWS]:
+        raise SystemExit(f"--rows: unknown row {unknown[0]!r}; the rows are {','.join(ROWS)}")
+    if args.scaling:
+        scaling(args.config, args.set, args.scaling)
+        return
     path, sets = args.config, [a for kv in args.set for a in ("--set", kv)]
     layers = len(config.load(path, args.set).members())
     tc = [sys.executable, "-m", "torchcrack", "run", path, "--quiet", *sets]
@@ -110,10 +124,11 @@ def main() -> None:
         cmd = [sys.executable, "-m", "torchcrack", "run", os.path.abspath(path), "--quiet", *sets]
         runs.append(("baseline checkout, default executor",
                      lambda out: timed([cmd + ["--out", out]], dict(os.environ, PYTHONPATH=base), base)))
-    runs += [("torchcrack, default executor", lambda out: timed([tc + ["--out", out]])),
-             ("torchcrack, one process", lambda out: timed([tc + ["--out", out, "--set", "run.workers=1"]])),
-             ("expert, one process", lambda out: timed([expert + ["0", "1", *args.set]])),
-             ("expert, 2 processes", lambda out: timed([expert + [str(k), "2", *args.set] for k in (0, 1)]))]
+    every = {"default": ("torchcrack, default executor", lambda out: timed([tc + ["--out", out]])),
+             "one": ("torchcrack, one process", lambda out: timed([tc + ["--out", out, "--set", "run.workers=1"]])),
+             "expert": ("expert, one process", lambda out: timed([expert + ["0", "1", *args.set]])),
+             "expert2": ("expert, 2 processes", lambda out: timed([expert + [str(k), "2", *args.set] for k in (0, 1)]))}
+    runs += [every[r] for r in ROWS if r in rows]
     # the rows forward, then backward: a machine whose speed drifts within minutes shows it in the pairs
     results: dict[str, list] = {name: [] for name, _ in runs}
     with tempfile.TemporaryDirectory() as tmp:
@@ -126,18 +141,76 @@ def main() -> None:
           f"wall ratio against its two, of the same repetition (rows forward, then backward: a / b / ...)")
     print("| run | wall s | CPU s | wall s per layer | CPU s per layer | CPU ratio | wall ratio |")
     print("|---|---|---|---|---|---|---|")
-    cpu_bar = [c / layers for _, c in results["expert, one process"]]
-    wall_bar = [w / layers for w, _ in results["expert, 2 processes"]]
+    nan = [float("nan")] * args.repeat
+    cpu_bar = [c / layers for _, c in results["expert, one process"]] if "expert" in rows else nan
+    wall_bar = [w / layers for w, _ in results["expert, 2 processes"]] if "expert2" in rows else nan
     j = lambda xs, f: " / ".join(f"{x:{f}}" for x in xs)
     for name, got in results.items():
         wall, cpu = [w for w, _ in got], [c for _, c in got]
         print(f"| {name} | {j(wall, '.1f')} | {j(cpu, '.1f')} | {j([w / layers for w in wall], '.2f')} | "
               f"{j([c / layers for c in cpu], '.2f')} | {j([c / layers / b for c, b in zip(cpu, cpu_bar)], '.2f')} | "
               f"{j([w / layers / b for w, b in zip(wall, wall_bar)], '.2f')} |")
-    pool = [d[1] - o[1] for d, o in zip(results["torchcrack, default executor"], results["torchcrack, one process"])]
-    print(f"\nThe pool's CPU over one process: {j(pool, '.1f')} s")
+    if "default" in rows and "one" in rows:
+        pool = [d[1] - o[1] for d, o in zip(results["torchcrack, default executor"], results["torchcrack, one process"])]
+        print(f"\nThe pool's CPU over one process: {j(pool, '.1f')} s")
     if args.split:
         split(path, sets)
+
+
+ROWS = ("default", "one", "expert", "expert2")
+# the points of --scaling: n at the design's C_end, and C_end at the design's n
+NS, C_ENDS = (20, 40, 60), (1.0, 2.0)
+
+
+def scaling(path: str, sets: list[str], png: str) -> None:
+    """CPU and wall per layer of the default executor and the expert at n = NS (the design's C_end) and C_end = C_ENDS (its n): a table and a plot."""
+    from torchcrack.run import config
+    from torchcrack.run.chunk import lattice_of
+    base = config.load(path, sets)
+    points = [(n, base.run.C_end) for n in NS] + [(base.lattice.n, c) for c in C_ENDS if c < base.run.C_end]
+    got = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (n, C_end) in enumerate(points):
+            snaps = [c for c in base.run.snapshots if c <= C_end] or [C_end]
+            pt = sets + [f"lattice.n={n}", f"run.C_end={C_end}", f"run.snapshots={snaps}"]
+            cfg = config.load(path, pt)
+            layers = len(cfg.members())
+            sites = lattice_of(cfg.lattice, cfg.members()[0]["seed"]).n_sites
+            args = [a for kv in pt for a in ("--set", kv)]
+            ours = timed([[sys.executable, "-m", "torchcrack", "run", path, "--quiet", *args,
+                           "--out", os.path.join(tmp, f"p{i}")]])
+            one = timed([[sys.executable, "-c", EXPERT, path, "0", "1", *pt]])
+            two = timed([[sys.executable, "-c", EXPERT, path, str(k), "2", *pt] for k in (0, 1)])
+            got.append(dict(n=n, sites=sites, C_end=C_end, layers=layers, wall=ours[0] / layers,
+                            cpu=ours[1] / layers, expert_cpu=one[1] / layers, expert_wall2=two[0] / layers))
+    print(f"{path} {' '.join(sets)}: CPU and wall s per layer, default executor against the expert")
+    print("| n | sites | C_end | layers | CPU s per layer | expert CPU s per layer | CPU ratio | "
+          "wall s per layer | expert, 2 processes, wall s per layer | wall ratio |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for g in got:
+        print(f"| {g['n']} | {g['sites']} | {g['C_end']:g} | {g['layers']} | {g['cpu']:.2f} | {g['expert_cpu']:.2f} | "
+              f"{g['cpu'] / g['expert_cpu']:.2f} | {g['wall']:.2f} | {g['expert_wall2']:.2f} | "
+              f"{g['wall'] / g['expert_wall2']:.2f} |")
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    for ax, key, pick, label in ((axes[0], "sites", lambda g: g["C_end"] == base.run.C_end, f"C_end = {base.run.C_end:g}"),
+                                 (axes[1], "C_end", lambda g: g["n"] == base.lattice.n, f"n = {base.lattice.n}")):
+        pts = sorted((g for g in got if pick(g)), key=lambda g: g[key])
+        x = [g[key] for g in pts]
+        ax.loglog(x, [g["cpu"] for g in pts], "o-", label="torchcrack, default executor (CPU)")
+        ax.loglog(x, [g["expert_cpu"] for g in pts], "s--", label="expert, one process (CPU)")
+        ax.loglog(x, [g["wall"] for g in pts], "o:", label="torchcrack, default executor (wall)")
+        ax.loglog(x, [g["expert_wall2"] for g in pts], "s:", label="expert, 2 processes (wall)")
+        ax.set_xlabel("sites" if key == "sites" else "C_end")
+        ax.set_ylabel("s per layer")
+        ax.set_title(label)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    print(f"\nplot: {png}")
 
 
 # (label, pstats function key: file suffix, function name) of the one-process split; cumulative times
