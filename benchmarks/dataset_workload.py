@@ -163,7 +163,8 @@ NS, C_ENDS = (20, 40, 60), (1.0, 2.0)
 
 
 def scaling(path: str, sets: list[str], png: str) -> None:
-    """CPU and wall per layer of the default executor and the expert at n = NS (the design's C_end) and C_end = C_ENDS (its n): a table and a plot."""
+    """CPU and wall per layer of the default executor and the expert at n = NS (the design's C_end) and
+    at C_end = C_ENDS (its n): a table and a plot to ``png``."""
     from torchcrack.run import config
     from torchcrack.run.chunk import lattice_of
     base = config.load(path, sets)
