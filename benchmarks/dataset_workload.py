@@ -16,8 +16,11 @@ executor beside the expert's one and two processes, a table and a log-log plot t
 With ``--split``, one more run of one process under cProfile, and where its CPU goes (the loop, the
 factor solves, segment writes, dataset samples, their statistics and PNGs, the dataset's finishing,
 start-up); the pool's share is the default row's CPU less the one-process row's, printed below the
-table. CPU counts every process of a run: this script makes itself the subreaper of its descendants, so
-a pool's fork server (which the run leaves behind as it ends) and its workers are counted too.
+table. ``--split`` then prints the arithmetic floor: the profiled run's factor solves and strain
+products, run back to back (warm in the cache) on the first lattice, against the expert's whole run
+timed in the same process. CPU counts every process of a run: this script makes itself the
+subreaper of its descendants, so a pool's fork server (which the run leaves behind as it ends) and
+its workers are counted too.
 torchcrack also writes its snapshots, images and dataset; the expert script only simulates. The
 ratio columns compare CPU per layer with the expert's one process, and wall time with the expert's
 two processes. Needs scikit-sparse (CHOLMOD) for the expert.
@@ -25,6 +28,7 @@ two processes. Needs scikit-sparse (CHOLMOD) for the expert.
     python benchmarks/dataset_workload.py [CONFIG] [--set KEY=VALUE ...] [--baseline CHECKOUT] [--split]
                                           [--rows default,one,expert,expert2] [--repeat K]
                                                         # default configs/dataset_small.toml
+    python benchmarks/dataset_workload.py --split --repeat 0      # the profile and the floor alone
     python benchmarks/dataset_workload.py [CONFIG] --scaling docs/img/dataset_scaling.png
     python benchmarks/dataset_workload.py -- CMD ...    # wall and CPU of one command, every process counted
 """
@@ -100,7 +104,8 @@ def main() -> None:
     ap.add_argument("config", nargs="?", default="configs/dataset_small.toml")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="config overrides for every row (e.g. lattice.n=20)")
-    ap.add_argument("--repeat", type=int, default=2, help="times each row runs, alternating the order (default 2)")
+    ap.add_argument("--repeat", type=int, default=2,
+                    help="times each row runs, alternating the order (default 2; 0: no table, with --split)")
     ap.add_argument("--split", action="store_true", help="also profile one process and print where its CPU goes")
     ap.add_argument("--baseline", metavar="CHECKOUT",
                     help="another checkout of torchcrack: its default executor as one more row (PYTHONPATH)")
@@ -137,22 +142,25 @@ def main() -> None:
                 out = os.path.join(tmp, f"r{r}-{i}")
                 results[name].append(fn(out))
                 shutil.rmtree(out, ignore_errors=True)
-    print(f"{path} {' '.join(args.set)}: {layers} layers; CPU ratio against the expert's one process, "
-          f"wall ratio against its two, of the same repetition (rows forward, then backward: a / b / ...)")
-    print("| run | wall s | CPU s | wall s per layer | CPU s per layer | CPU ratio | wall ratio |")
-    print("|---|---|---|---|---|---|---|")
-    nan = [float("nan")] * args.repeat
-    cpu_bar = [c / layers for _, c in results["expert, one process"]] if "expert" in rows else nan
-    wall_bar = [w / layers for w, _ in results["expert, 2 processes"]] if "expert2" in rows else nan
-    j = lambda xs, f: " / ".join(f"{x:{f}}" for x in xs)
-    for name, got in results.items():
-        wall, cpu = [w for w, _ in got], [c for _, c in got]
-        print(f"| {name} | {j(wall, '.1f')} | {j(cpu, '.1f')} | {j([w / layers for w in wall], '.2f')} | "
-              f"{j([c / layers for c in cpu], '.2f')} | {j([c / layers / b for c, b in zip(cpu, cpu_bar)], '.2f')} | "
-              f"{j([w / layers / b for w, b in zip(wall, wall_bar)], '.2f')} |")
-    if "default" in rows and "one" in rows:
-        pool = [d[1] - o[1] for d, o in zip(results["torchcrack, default executor"], results["torchcrack, one process"])]
-        print(f"\nThe pool's CPU over one process: {j(pool, '.1f')} s")
+    if args.repeat:                   # --repeat 0 --split: the profile and the floor alone
+        print(f"{path} {' '.join(args.set)}: {layers} layers; CPU ratio against the expert's one process, "
+              f"wall ratio against its two, of the same repetition (rows forward, then backward: a / b / ...)")
+        print("| run | wall s | CPU s | wall s per layer | CPU s per layer | CPU ratio | wall ratio |")
+        print("|---|---|---|---|---|---|---|")
+        nan = [float("nan")] * args.repeat
+        cpu_bar = [c / layers for _, c in results["expert, one process"]] if "expert" in rows else nan
+        wall_bar = [w / layers for w, _ in results["expert, 2 processes"]] if "expert2" in rows else nan
+        j = lambda xs, f: " / ".join(f"{x:{f}}" for x in xs)
+        for name, got in results.items():
+            wall, cpu = [w for w, _ in got], [c for _, c in got]
+            print(f"| {name} | {j(wall, '.1f')} | {j(cpu, '.1f')} | {j([w / layers for w in wall], '.2f')} | "
+                  f"{j([c / layers for c in cpu], '.2f')} | "
+                  f"{j([c / layers / b for c, b in zip(cpu, cpu_bar)], '.2f')} | "
+                  f"{j([w / layers / b for w, b in zip(wall, wall_bar)], '.2f')} |")
+        if "default" in rows and "one" in rows:
+            pool = [d[1] - o[1] for d, o in zip(results["torchcrack, default executor"],
+                                                results["torchcrack, one process"])]
+            print(f"\nThe pool's CPU over one process: {j(pool, '.1f')} s")
     if args.split:
         split(path, sets)
 
@@ -192,12 +200,20 @@ def scaling(path: str, sets: list[str], png: str) -> None:
         print(f"| {g['n']} | {g['sites']} | {g['C_end']:g} | {g['layers']} | {g['cpu']:.2f} | {g['expert_cpu']:.2f} | "
               f"{g['cpu'] / g['expert_cpu']:.2f} | {g['wall']:.2f} | {g['expert_wall2']:.2f} | "
               f"{g['wall'] / g['expert_wall2']:.2f} |")
+    plot_scaling(got, base.lattice.n, base.run.C_end, png)
+    print(f"\nplot: {png}")
+
+
+def plot_scaling(got: list[dict], n: int, C_end: float, png: str) -> None:
+    """The points of :func:`scaling` (dicts of n, sites, C_end, cpu, wall, expert_cpu, expert_wall2; s per
+    layer) as two log-log panels: against sites at ``C_end``, against C_end at ``n``."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter, NullFormatter, ScalarFormatter
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
-    for ax, key, pick, label in ((axes[0], "sites", lambda g: g["C_end"] == base.run.C_end, f"C_end = {base.run.C_end:g}"),
-                                 (axes[1], "C_end", lambda g: g["n"] == base.lattice.n, f"n = {base.lattice.n}")):
+    for ax, key, pick, label in ((axes[0], "sites", lambda g: g["C_end"] == C_end, f"C_end = {C_end:g}"),
+                                 (axes[1], "C_end", lambda g: g["n"] == n, f"n = {n}")):
         pts = sorted((g for g in got if pick(g)), key=lambda g: g[key])
         x = [g[key] for g in pts]
         ax.loglog(x, [g["cpu"] for g in pts], "o-", label="torchcrack, default executor (CPU)")
@@ -208,10 +224,13 @@ def scaling(path: str, sets: list[str], png: str) -> None:
         ax.set_ylabel("s per layer")
         ax.set_title(label)
         ax.grid(True, which="both", alpha=0.3)
+        ax.set_xticks(x, [f"{v:g}" for v in x])       # the points themselves, not the decades
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.yaxis.set_major_formatter(ScalarFormatter())
+        ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:g}" if f"{v:.0e}"[0] in "25" else ""))
     axes[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(png, dpi=120)
-    print(f"\nplot: {png}")
 
 
 # (label, pstats function key: file suffix, function name) of the one-process split; cumulative times
@@ -248,6 +267,50 @@ def split(path: str, sets: list[str]) -> None:
         print(f"| {label} | {v:.1f} | {v / total:.0%} |")
     rest = total - cum.get("the run in all (rundir.run)", 0.0)
     print(f"| start-up (imports, config, the command line) | {rest:.1f} | {rest / total:.0%} |")
+    calls = {name: nc for (file, _, name), (nc, *_) in st.stats.items()
+             if (name == "solve" and file.replace(os.sep, "/").endswith("linalg/solvers.py"))
+             or "csr_matvecs" in name}
+    solves = sum(v for k, v in calls.items() if k == "solve")
+    products = sum(v for k, v in calls.items() if "csr_matvecs" in k)
+    subprocess.run([sys.executable, "-c", FLOOR, path, str(solves), str(products), *sets[1::2]], check=True)
+
+
+# the arithmetic floor (--split): the run's factor solves and multi-column strain products, back to back
+# (warm in the cache), against the expert's whole run in the same process and minute; CHOLMOD
+FLOOR = r"""
+import sys, time, numpy as np, torch
+torch.set_num_threads(1)
+from torchcrack.run import config
+from torchcrack.run.chunk import lattice_of, plan, auto_batch
+from torchcrack.bench import expert
+path, solves, products = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+cfg = config.load(path, sys.argv[4:])
+members = cfg.members()
+lat = lattice_of(cfg.lattice, members[0]["seed"])
+chunks = plan(members, cfg.run.batch_size or auto_batch(lat.n_sites), 1)
+cols = round(len(members) / len(chunks))
+t = time.process_time()
+for m in members:
+    expert.simulate(lattice_of(cfg.lattice, m["seed"]), m["mu"], m["tau"], m["Cs"], cfg.run.C_end,
+                    dt_max=cfg.run.dt_max, dt_min=cfg.run.dt_min, dt_growth=cfg.run.dt_growth)
+whole = time.process_time() - t
+md = expert.model(np.asarray(lat.points), np.asarray(lat.triangles), np.asarray(lat.tri_area),
+                  np.asarray(lat.site_area))
+F = expert._factor(md.stiffness(1.0), "cholmod")
+b = np.random.default_rng(0).standard_normal(md.S.shape[1])
+X = np.random.default_rng(1).standard_normal((md.S.shape[1], cols))
+t = time.process_time()
+for _ in range(solves):
+    F.solve_A(b)
+ts = time.process_time() - t
+t = time.process_time()
+for _ in range(products):
+    md.S @ X
+tp = time.process_time() - t
+print(f"\nThe arithmetic floor: the run's {solves:,} factor solves and {products:,} strain products of {cols} "
+      f"columns, back to back, {ts:.1f} + {tp:.1f} s of CPU = {(ts + tp) / whole:.2f}x the expert's whole run "
+      f"({whole:.1f} s, the same process)")
+"""
 
 
 if __name__ == "__main__":
