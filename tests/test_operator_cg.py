@@ -387,7 +387,8 @@ def test_bound_matvec_is_right_for_every_column_subset_in_any_order(small_lattic
 def test_downdate_matrix_is_the_canonical_csc_of_the_triangle(small_lattice):
     """The rank-3 downdate C that Downdated.broke hands to the factor equals, array for array,
     the canonical matrix scipy's triplet constructor gives for G_m^T D^1/2 (sorted rows, no
-    duplicates), and C C^T is the triangle's share of K."""
+    duplicates), and C C^T is the triangle's share of K. (broke refills one matrix at every break:
+    the spy keeps a copy of what each call was given.)"""
     import scipy.sparse as sp
     if not solvers.installed("cholmod"):
         pytest.skip("CHOLMOD (scikit-sparse) not installed")
@@ -395,7 +396,7 @@ def test_downdate_matrix_is_the_canonical_csc_of_the_triangle(small_lattice):
     mu = 1.3
     P = precond.Downdated(op, torch.tensor([mu], dtype=f64))
     seen = []
-    P.factors[0] = type("Spy", (), {"copy": lambda self: self, "downdate": lambda self, C: seen.append(C)})()
+    P.factors[0] = type("Spy", (), {"copy": lambda self: self, "downdate": lambda self, C: seen.append(C.copy())})()
     G = op.coo.to_dense().numpy()
     M = op.n_triangles
     for m in range(M):

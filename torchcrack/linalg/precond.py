@@ -96,7 +96,9 @@ class _Factors:
         self._make = solvers.FACTOR[solver]
         values, group = torch.unique(mu, return_inverse=True)
         self.factors = {i: self._factor(float(m), None) for i, m in enumerate(values.tolist())}
-        self.owner = group.clone()
+        # numpy and lists, not tensors: the loop over a pass's breaks reads them one layer at a time
+        self.owner = group.numpy().copy()
+        self._mu = mu.tolist()
         self._next = len(self.factors)
         self.refreshes = 0
         self.folded = torch.zeros(len(mu), dtype=torch.int64)   # removals in each layer's last refactor
@@ -117,13 +119,13 @@ class _Factors:
         self.factors[self._next] = factor
         self.owner[b] = self._next
         self._next += 1
-        if old not in set(self.owner.tolist()):
+        if not (self.owner == old).any():
             del self.factors[old]
 
     def refresh(self, layers: torch.Tensor, alive: torch.Tensor) -> None:
         """Refactor K of each layer in ``layers`` (int64) from its alive mask (B, M)."""
         for b in layers.tolist():
-            self._own(b, self._factor(float(self.mu[b]), alive[b].numpy()))
+            self._own(b, self._factor(self._mu[b], alive[b].numpy()))
             self._reset(b)
             self.folded[b] = int((~alive[b]).sum())     # stepping replays the removals after it
             self.refreshes += 1
@@ -133,7 +135,7 @@ class _Factors:
 
     def _weights(self, m: int, b: int) -> np.ndarray:
         """(3,) T_m [kappa, mu_b, mu_b]."""
-        return mode_weights(self._area[m], float(self.mu[b]))
+        return mode_weights(self._area[m], self._mu[b])
 
     def _solve(self, b: int, f: int, r: np.ndarray) -> np.ndarray:
         return self.factors[f].solve(r)
@@ -145,7 +147,7 @@ class _Factors:
         # must not see its batch mates
         Rn = np.asfortranarray(R.double().numpy())
         Z = np.empty_like(Rn)
-        for j, (b, f) in enumerate(zip(cols.tolist(), self.owner[cols].tolist())):
+        for j, (b, f) in enumerate(zip(cols.tolist(), self.owner[cols.numpy()].tolist())):
             Z[:, j] = self._solve(b, f, Rn[:, j])
         return torch.from_numpy(Z).to(self.dtype)
 
@@ -167,19 +169,26 @@ class Downdated(_Factors):
         order = np.argsort(self._dofs, axis=1)
         self._rows = np.take_along_axis(self._dofs, order, 1).astype(np.int32)               # (M, 6)
         self._coef_rows = np.take_along_axis(self._coef, order[:, None, :], 2)              # (M, 3, 6)
-        self._indptr = np.array([0, 6, 12, 18], dtype=np.int32)
+        self._tiled = np.tile(self._rows, (1, 3))                                          # (M, 18)
+        # sqrt(T_m [kappa, mu, mu]) of every triangle per distinct mu, (M, 3): the same products and
+        # roots as _weights of one triangle makes, elementwise
+        self._root = {m: np.sqrt(mode_weights(self._area, m)).T.copy() for m in set(self._mu)}
+        # C of a break: one CSC matrix whose arrays each break overwrites (building one costs about
+        # what the downdate does); its row indices are sorted, as the factor requires
+        self._C = sp.csc_matrix((np.zeros(18), self._tiled[0].copy(), np.array([0, 6, 12, 18], dtype=np.int32)),
+                                shape=(op.n_unknowns, 3))
+        self._C.has_sorted_indices = True
 
     def broke(self, layers: torch.Tensor, triangles: torch.Tensor, alive: torch.Tensor) -> None:
         """Triangle ``triangles[i]`` of layer ``layers[i]`` was removed; alive (B, M) is after the removals."""
+        C = self._C
         for b, m in zip(layers.tolist(), triangles.tolist()):
             f = int(self.owner[b])
             if f in self.shared:
                 self._own(b, self.factors[f].copy())
-            # K_b -= G_m^T D G_m = C C^T with C = G_m^T D^1/2, (2N, 3) with 6 rows filled; built
-            # from its CSC arrays (a tenth of the triplet constructor's cost, the same matrix)
-            vals = self._coef_rows[m] * np.sqrt(self._weights(m, b))[:, None]      # (3, 6): column k of C
-            C = sp.csc_matrix((vals.ravel(), np.tile(self._rows[m], 3), self._indptr),
-                              shape=(self.op.n_unknowns, 3))
+            # K_b -= G_m^T D G_m = C C^T with C = G_m^T D^1/2, (2N, 3) with 6 rows filled
+            np.multiply(self._coef_rows[m], self._root[self._mu[b]][m][:, None], out=C.data.reshape(3, 6))
+            C.indices[:] = self._tiled[m]
             self.factors[int(self.owner[b])].downdate(C)
             self.downdates += 1
 
