@@ -208,7 +208,11 @@ def run_notes(settings: Settings, tau: list[float]) -> dict:
 
 @dataclass(frozen=True)
 class Tuning:
-    """The time loop's internal limits: they change how fast a run goes, never its result.
+    """The time loop's internal limits: they change how fast a run goes. The ``ahead_*`` limits never
+    change its result (a step taken ahead is the loop's step, bit for bit: ``tests/test_ahead.py``);
+    ``guess_every`` decides which trials test their extrapolated guess, and a guess that passes is
+    kept as that step's U (its residual at most ``cg_tol`` times the right-hand side's), so it changes
+    a step's U within the solve's tolerance, and a run's details with it (which step a triangle breaks at).
 
     Only tests and benchmarks set them (``simulate(..., tuning=Tuning(ahead_steps=0))``).
 

@@ -105,7 +105,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
             state's removal history (the same arithmetic, without refactoring every layer).
             Ignored unless it matches this call's operator, layers, settings and state.
         tuning: the loop's internal limits (:class:`~torchcrack.loop.settings.Tuning`); they change
-            the run's speed, never its result.
+            the run's speed, and ``guess_every`` its details within the solve's tolerance.
     Returns:
         :class:`Result`. A layer whose CG fails to converge stops with status
         ``"failed: ..."`` (``"failed: (before this call)"`` for a state that had failed
