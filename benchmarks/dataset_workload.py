@@ -12,13 +12,16 @@ Rows, each a fresh subprocess (or two) timed from here (wall; user + system CPU 
 ``--rows`` picks the rows (``default,one,expert,expert2``: a long design without its slowest). With
 ``--scaling PNG``, instead of the table, how the cost per layer grows: the design at n = 20, 40 and 60
 to its C_end, and at its n to C_end = 1 and 2 (snapshots past C_end dropped), each point the default
-executor beside the expert's one and two processes, a table and a log-log plot to PNG.
+executor beside the expert's one and two processes, a table and a log-log plot to PNG. With
+``--batches``, the loop alone on the first chunk's layers repeated to each batch size: what a pass
+costs whatever its batch, and what a layer adds (its factor solves, its breaks, the rest).
 With ``--split``, one more run of one process under cProfile, and where its CPU goes (the loop, the
 factor solves, segment writes, dataset samples, their statistics and PNGs, the dataset's finishing,
 start-up); the pool's share is the default row's CPU less the one-process row's, printed below the
 table. ``--split`` then prints the arithmetic floor: the profiled run's factor solves and strain
 products, run back to back (warm in the cache) on the first lattice, against the expert's whole run
-timed in the same process. CPU counts every process of a run: this script makes itself the
+timed in the same process; and the expert's own split: the CPU of its factor solves and downdates,
+timed inside its run, and of as many of its strain products, warm, as shares of its run. CPU counts every process of a run: this script makes itself the
 subreaper of its descendants, so a pool's fork server (which the run leaves behind as it ends) and
 its workers are counted too.
 torchcrack also writes its snapshots, images and dataset; the expert script only simulates. The
@@ -30,6 +33,7 @@ two processes. Needs scikit-sparse (CHOLMOD) for the expert.
                                                         # default configs/dataset_small.toml
     python benchmarks/dataset_workload.py --split --repeat 0      # the profile and the floor alone
     python benchmarks/dataset_workload.py [CONFIG] --scaling docs/img/dataset_scaling.png
+    python benchmarks/dataset_workload.py [CONFIG] --batches 8,16,32   # the loop's CPU against its batch
     python benchmarks/dataset_workload.py -- CMD ...    # wall and CPU of one command, every process counted
 """
 from __future__ import annotations
@@ -111,12 +115,18 @@ def main() -> None:
                     help="another checkout of torchcrack: its default executor as one more row (PYTHONPATH)")
     ap.add_argument("--rows", default=",".join(ROWS), help=f"the rows to run, of {','.join(ROWS)} (default all)")
     ap.add_argument("--scaling", metavar="PNG", help="the cost per layer against n and C_end, plotted to PNG")
+    ap.add_argument("--batches", metavar="B,B,...",
+                    help="the first chunk's layers repeated to each batch size, one process each: the CPU "
+                         "a pass costs whatever its batch and what each layer adds (e.g. 8,16,32)")
     args = ap.parse_args()
     rows = args.rows.split(",")
     if unknown := [r for r in rows if r not in ROWS]:
         raise SystemExit(f"--rows: unknown row {unknown[0]!r}; the rows are {','.join(ROWS)}")
     if args.scaling:
         scaling(args.config, args.set, args.scaling)
+        return
+    if args.batches:
+        batches(args.config, args.set, [int(b) for b in args.batches.split(",")])
         return
     path, sets = args.config, [a for kv in args.set for a in ("--set", kv)]
     layers = len(config.load(path, args.set).members())
@@ -244,6 +254,47 @@ SPLIT = [("simulate (the loop)", ("loop/stepping.py", "simulate")),
          ("the run in all (rundir.run)", ("run/rundir.py", "run"))]
 
 
+def batches(path: str, sets: list[str], sizes: list[int]) -> None:
+    """The loop's CPU against its batch size: the design's first chunk, its layers repeated to B, run by
+    ``simulate`` alone in a fresh process per B, with its factor solves and breaks timed inside; then
+    the fit CPU = F + B v (least squares): F, what a pass costs whatever its batch, v, what a layer adds.
+    Every B runs ahead as the smallest does (``Tuning.ahead_max_width`` raised to the largest batch; by
+    default a batch wider than ``ahead.MAX_WIDTH`` never runs ahead), so each takes the same steps.
+    The expert runs the chunk's layers (once, not repeated) before and after, as the bar of F and v."""
+    import json
+    import numpy as np
+    got, bar = [], []
+    run = lambda *a: json.loads(subprocess.run([sys.executable, "-c", BATCH, path, *a, *sets], check=True,
+                                               capture_output=True, text=True).stdout.splitlines()[-1])
+    bar.append(run("expert", "0"))                  # the expert on the same layers, before and after
+    for B in sizes:
+        got.append(run(str(B), str(max(sizes))))
+    bar.append(run("expert", "0"))
+    print(f"{path} {' '.join(sets)}: the first chunk's layers repeated to B, simulate alone, one process each")
+    print("| B | CPU s | CPU s per layer | passes | factor solves | their CPU s | breaks | their CPU s | "
+          "the rest, s per layer |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for g in got:
+        rest = (g["cpu"] - g["solve_s"] - g["break_s"]) / g["B"]
+        print(f"| {g['B']} | {g['cpu']:.1f} | {g['cpu'] / g['B']:.2f} | {g['passes']:,} | {g['solves']:,} | "
+              f"{g['solve_s']:.1f} | {g['breaks']:,} | {g['break_s']:.1f} | {rest:.2f} |")
+    if len(got) > 1:
+        Bs = np.array([g["B"] for g in got], float)
+        (v, F), *_ = np.linalg.lstsq(np.stack([Bs, np.ones_like(Bs)], 1), np.array([g["cpu"] for g in got]),
+                                     rcond=None)
+        passes = np.mean([g["passes"] for g in got])
+        solve = np.mean([g["solve_s"] / g["B"] for g in got])
+        brk = np.mean([g["break_s"] / g["B"] for g in got])
+        print(f"\nFit CPU = F + B v: F = {F:.1f} s (about {1e3 * F / passes:.2f} ms a pass whatever its batch), "
+              f"v = {v:.2f} s a layer, of which its factor solves {solve:.2f} s, its breaks {brk:.2f} s and "
+              f"the rest {v - solve - brk:.2f} s")
+        per = [b["cpu"] / b["layers"] for b in bar]
+        mean = sum(per) / len(per)
+        print(f"The expert on the chunk's {bar[0]['layers']} layers, before and after: {per[0]:.2f} / {per[1]:.2f} s "
+              f"a layer. Against their mean: v = {v / mean:.2f}x, F / B = {F / sizes[0] / mean:.2f}x at B = "
+              f"{sizes[0]} and {F / sizes[-1] / mean:.2f}x at B = {sizes[-1]}")
+
+
 def split(path: str, sets: list[str]) -> None:
     """Where one process's CPU goes (cProfile of ``torchcrack run --set run.workers=1``), as shares."""
     import pstats
@@ -275,6 +326,58 @@ def split(path: str, sets: list[str]) -> None:
     subprocess.run([sys.executable, "-c", FLOOR, path, str(solves), str(products), *sets[1::2]], check=True)
 
 
+# one batch size of --batches: simulate alone on the first chunk's layers, repeated to B; prints a JSON line
+BATCH = r"""
+import itertools, json, sys, time, torch
+torch.set_num_threads(1)
+from torchcrack.run import config
+from torchcrack.run.chunk import lattice_of, plan, auto_batch, _operator
+from torchcrack.model.state import Layers
+from torchcrack.loop.stepping import simulate, MemoryRecorder
+from torchcrack.loop.settings import Tuning
+from torchcrack.linalg import precond
+path = sys.argv[1]
+cfg = config.load(path, sys.argv[4:])
+members = cfg.members()
+first = plan(members, cfg.run.batch_size or auto_batch(lattice_of(cfg.lattice, members[0]["seed"]).n_sites), 1)[0]
+if sys.argv[2] == "expert":
+    from torchcrack.bench import expert
+    t = time.process_time()
+    for m in first.members:
+        expert.simulate(lattice_of(cfg.lattice, m["seed"]), m["mu"], m["tau"], m["Cs"], cfg.run.C_end,
+                        dt_max=cfg.run.dt_max, dt_min=cfg.run.dt_min, dt_growth=cfg.run.dt_growth)
+    print(json.dumps(dict(cpu=time.process_time() - t, layers=len(first.members))))
+    sys.exit()
+B = int(sys.argv[2])
+ms = list(itertools.islice(itertools.cycle(first.members), B))
+settings = cfg.run.settings()
+layers = Layers.of([m["mu"] for m in ms], [m["tau"] for m in ms], [m["Cs"] for m in ms], dtype=settings.torch_dtype)
+op = _operator(cfg, first.seed)
+spent = dict(solve_s=0.0, break_s=0.0, solves=0, breaks=0)
+def clocked(fn, key, count):
+    def call(self, *a):
+        t = time.process_time()
+        out = fn(self, *a)
+        spent[key] += time.process_time() - t
+        spent[count] += count == "solves" or len(a[0])
+        return out
+    return call
+for cls in (precond._Factors, precond.Woodbury):
+    if "_solve" in cls.__dict__:
+        cls._solve = clocked(cls.__dict__["_solve"], "solve_s", "solves")
+for cls in (precond.Downdated, precond.Woodbury):
+    cls.broke = clocked(cls.__dict__["broke"], "break_s", "breaks")
+passes = [0]
+# every B runs ahead as the smallest would (ahead.MAX_WIDTH stops a wide batch): the same steps in the loop
+width = max(op.n_triangles, op.n_unknowns)
+tuning = Tuning(ahead_max_width=max(Tuning().ahead_max_width, int(sys.argv[3]) * width))
+t = time.process_time()
+simulate(op, layers, settings, recorder=MemoryRecorder(), tuning=tuning,
+         progress=lambda st: passes.__setitem__(0, passes[0] + 1))
+print(json.dumps(dict(B=B, cpu=time.process_time() - t, passes=passes[0], **spent)))
+"""
+
+
 # the arithmetic floor (--split): the run's factor solves and multi-column strain products, back to back
 # (warm in the cache), against the expert's whole run in the same process and minute; CHOLMOD
 FLOOR = r"""
@@ -289,11 +392,27 @@ members = cfg.members()
 lat = lattice_of(cfg.lattice, members[0]["seed"])
 chunks = plan(members, cfg.run.batch_size or auto_batch(lat.n_sites), 1)
 cols = round(len(members) / len(chunks))
+# the expert's own factor solves and downdates, timed inside its run
+spent = {"solve_A": 0.0, "update_inplace": 0.0}
+make = expert._factor
+def timed(K, name):
+    F = make(K, name)
+    def clock(fn):
+        def call(*a, **k):
+            t = time.process_time()
+            out = getattr(F, fn)(*a, **k)
+            spent[fn] += time.process_time() - t
+            return out
+        return call
+    return type("Timed", (), {fn: staticmethod(clock(fn)) for fn in spent})()
+expert._factor = timed
 t = time.process_time()
+own_solves = 0
 for m in members:
-    expert.simulate(lattice_of(cfg.lattice, m["seed"]), m["mu"], m["tau"], m["Cs"], cfg.run.C_end,
-                    dt_max=cfg.run.dt_max, dt_min=cfg.run.dt_min, dt_growth=cfg.run.dt_growth)
+    own_solves += expert.simulate(lattice_of(cfg.lattice, m["seed"]), m["mu"], m["tau"], m["Cs"], cfg.run.C_end,
+                                  dt_max=cfg.run.dt_max, dt_min=cfg.run.dt_min, dt_growth=cfg.run.dt_growth).solves
 whole = time.process_time() - t
+expert._factor = make
 md = expert.model(np.asarray(lat.points), np.asarray(lat.triangles), np.asarray(lat.tri_area),
                   np.asarray(lat.site_area))
 F = expert._factor(md.stiffness(1.0), "cholmod")
@@ -310,6 +429,14 @@ tp = time.process_time() - t
 print(f"\nThe arithmetic floor: the run's {solves:,} factor solves and {products:,} strain products of {cols} "
       f"columns, back to back, {ts:.1f} + {tp:.1f} s of CPU = {(ts + tp) / whole:.2f}x the expert's whole run "
       f"({whole:.1f} s, the same process)")
+t = time.process_time()
+for _ in range(own_solves):
+    md.S @ b
+tq = time.process_time() - t
+a, d = spent["solve_A"], spent["update_inplace"]
+print(f"Inside the expert's run: its {own_solves:,} factor solves {a:.1f} s ({a / whole:.2f}x its run), its "
+      f"downdates {d:.1f} s ({d / whole:.2f}x); as many one-column strain products, warm, {tq:.1f} s "
+      f"({tq / whole:.2f}x); the rest (its numpy arithmetic and step control) {1 - (a + d + tq) / whole:.2f}x")
 """
 
 
