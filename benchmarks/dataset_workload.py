@@ -21,9 +21,9 @@ start-up); the pool's share is the default row's CPU less the one-process row's,
 table. ``--split`` then prints the arithmetic floor: the profiled run's factor solves and strain
 products, run back to back (warm in the cache) on the first lattice, against the expert's whole run
 timed in the same process; and the expert's own split: the CPU of its factor solves and downdates,
-timed inside its run, and of as many of its strain products, warm, as shares of its run. CPU counts every process of a run: this script makes itself the
-subreaper of its descendants, so a pool's fork server (which the run leaves behind as it ends) and
-its workers are counted too.
+timed inside its run, and of as many of its strain products, warm, as shares of its run. CPU counts
+every process of a run: this script makes itself the subreaper of its descendants, so a pool's fork
+server (which the run leaves behind as it ends) and its workers are counted too.
 torchcrack also writes its snapshots, images and dataset; the expert script only simulates. The
 ratio columns compare CPU per layer with the expert's one process, and wall time with the expert's
 two processes. Needs scikit-sparse (CHOLMOD) for the expert.
@@ -436,7 +436,8 @@ tq = time.process_time() - t
 a, d = spent["solve_A"], spent["update_inplace"]
 print(f"Inside the expert's run: its {own_solves:,} factor solves {a:.1f} s ({a / whole:.2f}x its run), its "
       f"downdates {d:.1f} s ({d / whole:.2f}x); as many one-column strain products, warm, {tq:.1f} s "
-      f"({tq / whole:.2f}x); the rest (its numpy arithmetic and step control) {1 - (a + d + tq) / whole:.2f}x")
+      f"({tq / whole:.2f}x); the rest (its numpy arithmetic, step control and downdate matrices) "
+      f"{1 - (a + d + tq) / whole:.2f}x")
 """
 
 

@@ -212,7 +212,7 @@ class Tuning:
     change its result (a step taken ahead is the loop's step, bit for bit: ``tests/test_ahead.py``);
     ``guess_every`` decides which trials test their extrapolated guess, and a guess that passes is
     kept as that step's U (its residual at most ``cg_tol`` times the right-hand side's), so it changes
-    a step's U within the solve's tolerance, and a run's details with it (which step a triangle breaks at).
+    a step's U within the solve's tolerance, and a run's details with it (the step a triangle breaks at).
 
     Only tests and benchmarks set them (``simulate(..., tuning=Tuning(ahead_steps=0))``).
 
