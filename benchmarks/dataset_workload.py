@@ -46,17 +46,33 @@ import sys
 import tempfile
 import time
 
-EXPERT = r"""
-import sys, torch
+# what the inline scripts below share: the design's chunks and the expert script over members
+PRELUDE = r"""
+import sys, time, torch
 torch.set_num_threads(1)
 from torchcrack.run import config
+from torchcrack.run.chunk import lattice_of, plan, auto_batch
 from torchcrack.bench import expert
-from torchcrack.run.chunk import lattice_of
+
+
+def chunks(cfg):
+    # the design's chunks in one process, as `torchcrack run --set run.workers=1` plans them
+    members = cfg.members()
+    return plan(members, cfg.run.batch_size or auto_batch(lattice_of(cfg.lattice, members[0]["seed"]).n_sites), 1)
+
+
+def run_expert(cfg, members):
+    # expert.simulate on each member's lattice and parameters, one after another: its solves in all
+    return sum(expert.simulate(lattice_of(cfg.lattice, m["seed"]), m["mu"], m["tau"], m["Cs"], cfg.run.C_end,
+                               dt_max=cfg.run.dt_max, dt_min=cfg.run.dt_min, dt_growth=cfg.run.dt_growth).solves
+               for m in members)
+"""
+
+# the expert's rows: members k, k + K, ... of the design (argv: CONFIG k K KEY=VALUE ...)
+EXPERT = PRELUDE + r"""
 cfg = config.load(sys.argv[1], sys.argv[4:])
 members = cfg.members()[int(sys.argv[2])::int(sys.argv[3])]
-for m in members:
-    expert.simulate(lattice_of(cfg.lattice, m["seed"]), m["mu"], m["tau"], m["Cs"], cfg.run.C_end,
-                    dt_max=cfg.run.dt_max, dt_min=cfg.run.dt_min, dt_growth=cfg.run.dt_growth)
+run_expert(cfg, members)
 print(len(members))
 """
 
@@ -327,25 +343,18 @@ def split(path: str, sets: list[str]) -> None:
 
 
 # one batch size of --batches: simulate alone on the first chunk's layers, repeated to B; prints a JSON line
-BATCH = r"""
-import itertools, json, sys, time, torch
-torch.set_num_threads(1)
-from torchcrack.run import config
-from torchcrack.run.chunk import lattice_of, plan, auto_batch, _operator
+BATCH = PRELUDE + r"""
+import itertools, json
+from torchcrack.run.chunk import _operator
 from torchcrack.model.state import Layers
 from torchcrack.loop.stepping import simulate, MemoryRecorder
 from torchcrack.loop.settings import Tuning
 from torchcrack.linalg import precond
-path = sys.argv[1]
-cfg = config.load(path, sys.argv[4:])
-members = cfg.members()
-first = plan(members, cfg.run.batch_size or auto_batch(lattice_of(cfg.lattice, members[0]["seed"]).n_sites), 1)[0]
+cfg = config.load(sys.argv[1], sys.argv[4:])
+first = chunks(cfg)[0]
 if sys.argv[2] == "expert":
-    from torchcrack.bench import expert
     t = time.process_time()
-    for m in first.members:
-        expert.simulate(lattice_of(cfg.lattice, m["seed"]), m["mu"], m["tau"], m["Cs"], cfg.run.C_end,
-                        dt_max=cfg.run.dt_max, dt_min=cfg.run.dt_min, dt_growth=cfg.run.dt_growth)
+    run_expert(cfg, first.members)
     print(json.dumps(dict(cpu=time.process_time() - t, layers=len(first.members))))
     sys.exit()
 B = int(sys.argv[2])
@@ -354,19 +363,20 @@ settings = cfg.run.settings()
 layers = Layers.of([m["mu"] for m in ms], [m["tau"] for m in ms], [m["Cs"] for m in ms], dtype=settings.torch_dtype)
 op = _operator(cfg, first.seed)
 spent = dict(solve_s=0.0, break_s=0.0, solves=0, breaks=0)
-def clocked(fn, key, count):
+def clocked(fn, key, count, how_many):
+    # fn's CPU into spent[key]; how_many(args) of its calls' items (solves: 1, breaks: len(layers)) into spent[count]
     def call(self, *a):
         t = time.process_time()
         out = fn(self, *a)
         spent[key] += time.process_time() - t
-        spent[count] += count == "solves" or len(a[0])
+        spent[count] += how_many(a)
         return out
     return call
 for cls in (precond._Factors, precond.Woodbury):
     if "_solve" in cls.__dict__:
-        cls._solve = clocked(cls.__dict__["_solve"], "solve_s", "solves")
+        cls._solve = clocked(cls.__dict__["_solve"], "solve_s", "solves", lambda a: 1)
 for cls in (precond.Downdated, precond.Woodbury):
-    cls.broke = clocked(cls.__dict__["broke"], "break_s", "breaks")
+    cls.broke = clocked(cls.__dict__["broke"], "break_s", "breaks", lambda a: len(a[0]))
 passes = [0]
 # every B runs ahead as the smallest would (ahead.MAX_WIDTH stops a wide batch): the same steps in the loop
 width = max(op.n_triangles, op.n_unknowns)
@@ -380,18 +390,13 @@ print(json.dumps(dict(B=B, cpu=time.process_time() - t, passes=passes[0], **spen
 
 # the arithmetic floor (--split): the run's factor solves and multi-column strain products, back to back
 # (warm in the cache), against the expert's whole run in the same process and minute; CHOLMOD
-FLOOR = r"""
-import sys, time, numpy as np, torch
-torch.set_num_threads(1)
-from torchcrack.run import config
-from torchcrack.run.chunk import lattice_of, plan, auto_batch
-from torchcrack.bench import expert
+FLOOR = PRELUDE + r"""
+import numpy as np
 path, solves, products = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 cfg = config.load(path, sys.argv[4:])
 members = cfg.members()
 lat = lattice_of(cfg.lattice, members[0]["seed"])
-chunks = plan(members, cfg.run.batch_size or auto_batch(lat.n_sites), 1)
-cols = round(len(members) / len(chunks))
+cols = round(len(members) / len(chunks(cfg)))
 # the expert's own factor solves and downdates, timed inside its run
 spent = {"solve_A": 0.0, "update_inplace": 0.0}
 make = expert._factor
@@ -407,10 +412,7 @@ def timed(K, name):
     return type("Timed", (), {fn: staticmethod(clock(fn)) for fn in spent})()
 expert._factor = timed
 t = time.process_time()
-own_solves = 0
-for m in members:
-    own_solves += expert.simulate(lattice_of(cfg.lattice, m["seed"]), m["mu"], m["tau"], m["Cs"], cfg.run.C_end,
-                                  dt_max=cfg.run.dt_max, dt_min=cfg.run.dt_min, dt_growth=cfg.run.dt_growth).solves
+own_solves = run_expert(cfg, members)
 whole = time.process_time() - t
 expert._factor = make
 md = expert.model(np.asarray(lat.points), np.asarray(lat.triangles), np.asarray(lat.tri_area),
