@@ -75,3 +75,23 @@ def test_slip_projection_is_the_broadcast_formula_bit_for_bit():
     got, slipping = slip.project(U, W, Cs, V)
     assert torch.equal(slipping, sl) and 0 < int(sl.sum()) < B * N
     assert torch.equal(got, want)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_finite_rows_is_the_entrywise_test_on_every_kind_of_row(dtype):
+    """A row's sum decides at once only when it is finite; rows with NaN, +-inf, or finite entries whose
+    sum overflows (a finite row, which must pass) get the entrywise answer."""
+    big = torch.finfo(dtype).max
+    x = torch.rand(7, 50, 2, dtype=torch.float64).to(dtype)
+    x[1, 3, 0] = float("nan")
+    x[2, 49, 1] = float("inf")
+    x[3, 0, 0] = -float("inf")
+    x[4, :, :] = big                      # finite entries, their sum overflows to inf
+    x[5, 0, 0], x[5, 1, 0] = big, -big    # a finite sum of huge finite entries
+    x[6, 7, 1], x[6, 8, 1] = float("inf"), -float("inf")   # inf - inf: a NaN sum
+    want = torch.isfinite(x).flatten(1).all(-1)
+    assert want.tolist() == [True, False, False, False, True, True, False]
+    assert torch.equal(masks.finite_rows(x), want)
+    xt = x.reshape(7, -1).T.contiguous().T.reshape(7, 50, 2)    # the solver's transposed layout
+    assert torch.equal(masks.finite_rows(xt), want)
+    assert torch.equal(masks.finite_rows(x[:, 0, 0]), torch.isfinite(x[:, 0, 0]))   # one entry a row

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from . import ahead, trial
-from ..model import breaking, energy, relaxation, slip
+from ..model import breaking, energy, masks, relaxation, slip
 from ..model.lattice import Lattice
 from ..model.operator import KAPPA, StrainOperator, build, columns, sites
 from .recorder import SERIES_COLUMNS, MemoryRecorder, Recorder, record_removals  # noqa: F401 (re-exported)
@@ -134,7 +134,7 @@ def simulate(lattice: Lattice | StrainOperator, layers: Layers, settings: Settin
         tr = relax.trial(st, C_try, dt_try, running)
         solves += tr.solves
         # a state gone non-finite (a damaged checkpoint, an overflow) fails its layer, never runs on
-        finite = torch.isfinite(tr.u).flatten(1).all(-1) & torch.isfinite(tr.w).flatten(1).all(-1)
+        finite = masks.finite_rows(tr.u) & masks.finite_rows(tr.w)
         failed_now = running & ~(tr.converged & finite)
         # 4. breaking: at most one candidate, or dt at its floor (then the strongest is removed)
         e1 = energy.e1(run.op.strain(columns(tr.u)), C_try, layers.mu)

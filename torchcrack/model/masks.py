@@ -1,4 +1,5 @@
-"""Tests on boolean masks and comparisons against a threshold, through numpy on CPU.
+"""Tests on boolean masks and comparisons against a threshold, through numpy on CPU, and the finite
+test of a layer's fields through its sums (:func:`finite_rows`).
 
 At the sizes of a layer (10^4 sites, 2 x 10^4 triangles) torch's kernels for a comparison or an
 ``any`` cost 6-18x numpy's on the same memory (``t >= 0.5`` 20-44 against 3-5 us, ``m.any()`` 24-51
@@ -17,6 +18,23 @@ def any_(mask: torch.Tensor) -> bool:
     if mask.device.type != "cpu":
         return bool(mask.any())
     return bool(mask.numpy().any())
+
+
+def finite_rows(x: torch.Tensor) -> torch.Tensor:
+    """Per layer of x (B, ...): whether every entry is finite. -> (B,) bool.
+
+    Through each row's sum: a sum is finite unless an entry is NaN or infinite or the finite entries
+    overflow it, so a finite sum passes its row at once and only the rows whose sum is not (a failing
+    layer, or entries near the float's range) get the entrywise test. The result is the entrywise
+    test's. The sum reads x once, without a boolean block: on the loop's u at B = 8 in the solver's
+    layout, 21 against 155 us at n = 40 and 45 against 752 us at n = 100 (``benchmarks/kernels.py``)."""
+    if x.dim() == 1:
+        return torch.isfinite(x)
+    ok = torch.isfinite(x.sum(tuple(range(1, x.dim()))))
+    if not bool(ok.all()):
+        bad = torch.nonzero(~ok).flatten()
+        ok[bad] = torch.isfinite(x[bad]).flatten(1).all(-1)
+    return ok
 
 
 def at_least(x: torch.Tensor, threshold: float, where: torch.Tensor) -> torch.Tensor:
