@@ -411,3 +411,32 @@ def test_downdate_matrix_is_the_canonical_csc_of_the_triangle(small_lattice):
     alive[5] = False
     share = (stiffness.assemble(op, mu) - stiffness.assemble(op, mu, alive)).toarray()
     assert np.allclose((seen[5] @ seen[5].T).toarray(), share, rtol=1e-12, atol=1e-13)
+
+
+@pytest.mark.parametrize("solver", [pytest.param(s, marks=pytest.mark.skipif(not solvers.installed(s), reason=f"{s} not installed"))
+                                    for s in ("cholmod", "cholespy", "superlu")])
+def test_direct_solve_gives_the_same_bits_from_column_major_blocks(small_lattice, solver):
+    """The loop hands cg.direct its blocks in the sites' layout (operator.site_columns: (2N, B)
+    column-major views): x, iterations and relres equal those of the row-major blocks bit for bit,
+    guesses kept, tested and solved alike, and with every column solved no copy is made of b."""
+    op, mu, alive, wts, b = _system(small_lattice)
+    matvec = stiffness.Stiffness(op, mu).bind(alive)
+    P = precond.FactorPreconditioner(op, mu, solver=solver)
+    P.refresh(torch.arange(3), alive)
+    exact = P(b, torch.arange(3))
+    x0 = exact.clone()
+    x0[:, 0] += 1e-3 * torch.randn(b.shape[0], dtype=f64, generator=torch.Generator().manual_seed(2))
+    x0[:, 2] *= 1 + 1e-9                                # kept by its test
+    sites_b, sites_x0 = operator.sites(b).contiguous(), operator.sites(x0).contiguous()   # (B, N, 2)
+    bF, x0F = operator.site_columns(sites_b), operator.site_columns(sites_x0)
+    assert bF.stride() == (1, b.shape[0]) and torch.equal(bF, b) and torch.equal(x0F, x0)
+    for check in (None, torch.tensor([True, False, True])):
+        row = cg.direct(matvec, b, x0, precond=P, tol=1e-6, check=check)
+        col = cg.direct(matvec, bF, x0F, precond=P, tol=1e-6, check=check)
+        assert torch.equal(row.x, col.x) and torch.equal(row.iterations, col.iterations)
+        torch.testing.assert_close(row.relres, col.relres, rtol=0, atol=0, equal_nan=True)
+    assert row.iterations.tolist() == [1, 1, 0]
+    seen = []
+    spy = lambda R, c: seen.append(R) or P(R, c)
+    cg.direct(matvec, bF, None, precond=spy, tol=1e-6)
+    assert seen[0].data_ptr() == sites_b.data_ptr()     # the solves read b where it lies

@@ -34,7 +34,7 @@ import torch
 from . import ahead, trial
 from ..model import breaking, energy, masks, relaxation, slip
 from ..model.lattice import Lattice
-from ..model.operator import KAPPA, StrainOperator, build, columns, sites
+from ..model.operator import KAPPA, StrainOperator, build, columns, site_columns, sites
 from .recorder import SERIES_COLUMNS, MemoryRecorder, Recorder, record_removals  # noqa: F401 (re-exported)
 from .settings import (EULER_EXACT_BELOW, FLOAT32_TOL_FLOOR, SETTINGS_RULES, Choices, Failure,  # noqa: F401
                        Settings, Status, Tuning, auto_exact, failure, run_notes)               # (re-exported)
@@ -439,12 +439,17 @@ class _Relaxation:
               check: torch.Tensor):
         """check (B,) bool: the layers that test x0 before a direct solve (CG tests every one)."""
         op, s = self.op, self.settings
-        rhs = op.rhs(C, columns(W), self.load)
+        # a direct solve takes the blocks in the sites' own layout, (2N, B) column-major: the factor
+        # solves a column at a time from column-major storage, and the column norms sum rows of the
+        # transpose (in an order fixed by the length, reduction.rowsum), so neither the copies to
+        # row-major nor the factor's copy back is made; CG's products with K want row-major blocks
+        block = site_columns if self.choice.direct else columns
+        rhs = op.rhs(C, block(W), self.load)
         alive = st.alive
         # bound on first use: a direct solve that tests no guess makes no product with K, and
         # binding a mask after a removal gathers every broken triangle's rows
         matvec = lambda X, cols: self.stiff.bind(alive)(X, cols)
-        return self.choice.linear(matvec, rhs, columns(x0), precond=self.precond.apply(st.alive),
+        return self.choice.linear(matvec, rhs, block(x0), precond=self.precond.apply(st.alive),
                                   tol=s.cg_tol, max_iter=s.cg_max_iter, active=active, rule=self.choice.cg_rule,
                                   check=check)
 

@@ -123,6 +123,12 @@ def columns(x: torch.Tensor) -> torch.Tensor:
     return x.reshape(x.shape[0], -1).T.contiguous()
 
 
+def site_columns(x: torch.Tensor) -> torch.Tensor:
+    """Sites to a solver block as a view where it can be: (B, N, 2) -> (2N, B), column-major for a
+    contiguous x (the same values as :func:`columns`, in the transposed layout)."""
+    return x.reshape(x.shape[0], -1).T
+
+
 def sites(X: torch.Tensor) -> torch.Tensor:
     """A solver block to sites: (2N, B) -> (B, N, 2), a view."""
     return X.T.reshape(X.shape[1], -1, 2)
