@@ -8,8 +8,9 @@ Prints microseconds per call, best of 7 repeats of 200 calls, one torch thread:
   short last axis, against the same with a (1, N, 2) factor;
 - :func:`torchcrack.model.slip.project` per layer at B = 1 and 16 (about a third of the sites slipping), with
   the arrays hot, its per-site factors repeated by numpy (``slip._pair``) and by torch's broadcast copy;
-- the loop's finite test of u per layer at B = 8 (u in the solver's transposed layout, every entry
-  finite): the entrywise ``isfinite(u).flatten(1).all(-1)`` against :func:`torchcrack.model.masks.finite_rows`.
+- the loop's finite test of u at B = 8 (every entry finite; u contiguous, as the direct solve leaves it,
+  and in a row-major solver block's transposed layout): the entrywise ``isfinite(u).flatten(1).all(-1)``
+  against :func:`torchcrack.model.masks.finite_rows`.
 Results: docs/performance.md, "The trial's mask tests and slip copies".
 """
 import sys
@@ -66,9 +67,11 @@ def main(argv: list[str]) -> None:
         print(f"slip.project, B = {B}, {moved} of {B * N} sites slipping, us per layer: "
               + ", ".join(f"{t:.0f} with {k}" for k, t in times.items()))
 
-    u = torch.randn(2 * N, 8, generator=g, dtype=torch.float64).T.reshape(8, N, 2)     # the solver's layout
-    print(f"finite test of u (8, {N}, 2), us per call: {us(lambda: torch.isfinite(u).flatten(1).all(-1)):.1f} "
-          f"entrywise, {us(lambda: masks.finite_rows(u)):.1f} by row sums (masks.finite_rows)")
+    for layout, u in (("contiguous", torch.randn(8, N, 2, generator=g, dtype=torch.float64)),
+                      ("transposed", torch.randn(2 * N, 8, generator=g, dtype=torch.float64).T.reshape(8, N, 2))):
+        print(f"finite test of u (8, {N}, 2), {layout}, us per call: "
+              f"{us(lambda: torch.isfinite(u).flatten(1).all(-1)):.1f} entrywise, "
+              f"{us(lambda: masks.finite_rows(u)):.1f} by row sums (masks.finite_rows)")
 
 
 if __name__ == "__main__":

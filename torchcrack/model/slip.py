@@ -37,7 +37,7 @@ def pull(U: torch.Tensor, W: torch.Tensor, site_area: torch.Tensor) -> torch.Ten
     # about 3x slower than by an (N, 2) one (the same products either way; benchmarks/kernels.py)
     kv = _pair(K2 * site_area)
     # contiguous, as autograd's gradient is: vector_norm rounds differently with the layout
-    # (U comes in transposed from the solver's (2N, B) block)
+    # (U may come in transposed from a solver's (2N, B) block)
     return pulled(U, W, kv).contiguous()
 
 
