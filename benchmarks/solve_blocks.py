@@ -5,9 +5,9 @@
 
 The first chunk's layers of CONFIG, repeated to B, run by ``simulate`` to C_end; every call of
 ``_Relaxation.solve`` (the right-hand side, the guess test and the factor's column solves) is made
-twice on the same operands, once with the blocks copied to row-major (``operator.columns``, what the
-loop did before) and once as column-major views of the sites (``operator.site_columns``, what it does
-now), the order alternating from call to call so that neither always finds the other's data in the
+twice on the same operands, once with its blocks (``_Relaxation.block``) copied to row-major
+(``operator.columns``, what the loop did before) and once as column-major views of the sites
+(``operator.site_columns``, what it does now), the order alternating from call to call so that neither always finds the other's data in the
 cache; the loop goes on with the column-major result. Prints the mean wall time of a call each way.
 Results: docs/performance.md, "The trial's mask tests and slip copies".
 """
@@ -24,18 +24,6 @@ from torchcrack.run import config
 from torchcrack.run.chunk import _operator, plan
 
 
-def solve_with(block):
-    """``_Relaxation.solve`` with its blocks made by ``block`` (the loop's own code, the layout aside)."""
-    def solve(self, st, C, W, x0, active, check):
-        s = self.settings
-        rhs = self.op.rhs(C, block(W), self.load)
-        alive = st.alive
-        matvec = lambda X, cols: self.stiff.bind(alive)(X, cols)
-        return self.choice.linear(matvec, rhs, block(x0), precond=self.precond.apply(st.alive), tol=s.cg_tol,
-                                  max_iter=s.cg_max_iter, active=active, rule=self.choice.cg_rule, check=check)
-    return solve
-
-
 def main(argv: list[str]) -> None:
     torch.set_num_threads(1)
     sizes = [int(b) for b in (argv[1] if len(argv) > 1 else "8,32").split(",")]
@@ -45,7 +33,7 @@ def main(argv: list[str]) -> None:
     first = plan(members, 8, 1)[0]
     settings = cfg.run.settings()
     op = _operator(cfg, first.seed)
-    ways = {"row-major (columns)": solve_with(columns), "column-major (site_columns)": solve_with(site_columns)}
+    ways = {"row-major (columns)": columns, "column-major (site_columns)": site_columns}
     print(f"{path}: the first chunk's layers repeated to B, every solve call made both ways in turn")
     print("| B | calls | " + " | ".join(f"{k}, ms a call" for k in ways) + " | column-major / row-major |")
     print("|---|---|" + "---|" * len(ways) + "---|")
@@ -60,12 +48,14 @@ def main(argv: list[str]) -> None:
         def solve(self, *a):
             calls[0] += 1
             order = list(ways.items()) if calls[0] % 2 else list(ways.items())[::-1]
-            for name, fn in order:
+            for name, block in order:
+                self.block = block            # the loop's own solve, with its blocks made by block
                 t = time.perf_counter()
-                got = fn(self, *a)
+                got = original(self, *a)
                 spent[name] += time.perf_counter() - t
-                if name.startswith("column"):
+                if block is site_columns:
                     out = got
+            self.block = site_columns
             return out
 
         stepping._Relaxation.solve = solve

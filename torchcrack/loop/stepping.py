@@ -400,6 +400,11 @@ class _Relaxation:
         self.stiff = Stiffness(op, layers.mu)
         self.precond = choice.preconditioner(op, layers.mu, solver=settings.solver)
         self.any_slip = bool(torch.isfinite(layers.Cs).any())
+        # sites to solver blocks: a direct solve takes them in the sites' own layout, (2N, B) column-major
+        # views. The factor solves a column at a time from column-major storage and the column norms sum
+        # rows of the transpose (in an order fixed by the length, reduction.rowsum), so neither the copies
+        # to row-major nor the factor's copy back is made; CG's products with K want row-major blocks
+        self.block = site_columns if choice.direct else columns
         B = alive.shape[0]
         known = broke_step is not None and bool(((broke_step >= 0) == ~alive).all())
         if known:
@@ -438,12 +443,7 @@ class _Relaxation:
     def solve(self, st: State, C: torch.Tensor, W: torch.Tensor, x0: torch.Tensor, active: torch.Tensor,
               check: torch.Tensor):
         """check (B,) bool: the layers that test x0 before a direct solve (CG tests every one)."""
-        op, s = self.op, self.settings
-        # a direct solve takes the blocks in the sites' own layout, (2N, B) column-major: the factor
-        # solves a column at a time from column-major storage, and the column norms sum rows of the
-        # transpose (in an order fixed by the length, reduction.rowsum), so neither the copies to
-        # row-major nor the factor's copy back is made; CG's products with K want row-major blocks
-        block = site_columns if self.choice.direct else columns
+        op, s, block = self.op, self.settings, self.block
         rhs = op.rhs(C, block(W), self.load)
         alive = st.alive
         # bound on first use: a direct solve that tests no guess makes no product with K, and
