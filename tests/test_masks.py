@@ -94,4 +94,4 @@ def test_finite_rows_is_the_entrywise_test_on_every_kind_of_row(dtype):
     assert torch.equal(masks.finite_rows(x), want)
     xt = x.reshape(7, -1).T.contiguous().T.reshape(7, 50, 2)    # the solver's transposed layout
     assert torch.equal(masks.finite_rows(xt), want)
-    assert torch.equal(masks.finite_rows(x[:, 0, 0]), torch.isfinite(x[:, 0, 0]))   # one entry a row
+    assert torch.equal(masks.finite_rows(x[:, :, 0]), torch.isfinite(x[:, :, 0]).all(-1))   # (B, N)

@@ -21,15 +21,13 @@ def any_(mask: torch.Tensor) -> bool:
 
 
 def finite_rows(x: torch.Tensor) -> torch.Tensor:
-    """Per layer of x (B, ...): whether every entry is finite. -> (B,) bool.
+    """Per layer of x (B, ...), at least 2-D: whether every entry is finite. -> (B,) bool.
 
     Through each row's sum: a sum is finite unless an entry is NaN or infinite or the finite entries
     overflow it, so a finite sum passes its row at once and only the rows whose sum is not (a failing
     layer, or entries near the float's range) get the entrywise test. The result is the entrywise
     test's. The sum reads x once, without a boolean block: on u at B = 8, contiguous or transposed,
     18-21 against 102-167 us at n = 40 and 41-56 against 552-849 us at n = 100 (``benchmarks/kernels.py``)."""
-    if x.dim() == 1:
-        return torch.isfinite(x)
     ok = torch.isfinite(x.sum(tuple(range(1, x.dim()))))
     if not bool(ok.all()):
         bad = torch.nonzero(~ok).flatten()
