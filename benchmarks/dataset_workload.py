@@ -18,10 +18,13 @@ costs whatever its batch, and what a layer adds (its factor solves, its breaks, 
 With ``--split``, one more run of one process under cProfile, and where its CPU goes (the loop, the
 factor solves, segment writes, dataset samples, their statistics and PNGs, the dataset's finishing,
 start-up); the pool's share is the default row's CPU less the one-process row's, printed below the
-table. ``--split`` then prints the arithmetic floor: the profiled run's factor solves and strain
-products, run back to back (warm in the cache) on the first lattice, against the expert's whole run
-timed in the same process; and the expert's own split: the CPU of its factor solves and downdates,
-timed inside its run, and of as many of its strain products, warm, as shares of its run. CPU counts
+table. ``--split`` then prints the floor: the run made again in one process with clocks on what no
+faster pass can shrink (its factor solves and products with S and K, made again back to back, warm in
+the cache; its downdates, segment writes, checkpoints and the dataset's finishing, as they cost in the
+run), against the expert row's CPU (its run, timed in the same process and minute, and its process's
+start-up); the same floor with the solves and products at their cost in the run (a lockstep batch
+takes its B factors in turn each pass, cold in the cache); and the expert's own split: its factor
+solves and downdates, timed inside its run, and as many of its strain products, warm. CPU counts
 every process of a run: this script makes itself the subreaper of its descendants, so a pool's fork
 server (which the run leaves behind as it ends) and its workers are counted too.
 torchcrack also writes its snapshots, images and dataset; the expert script only simulates. The
@@ -334,12 +337,7 @@ def split(path: str, sets: list[str]) -> None:
         print(f"| {label} | {v:.1f} | {v / total:.0%} |")
     rest = total - cum.get("the run in all (rundir.run)", 0.0)
     print(f"| start-up (imports, config, the command line) | {rest:.1f} | {rest / total:.0%} |")
-    calls = {name: nc for (file, _, name), (nc, *_) in st.stats.items()
-             if (name == "solve" and file.replace(os.sep, "/").endswith("linalg/solvers.py"))
-             or "csr_matvecs" in name}
-    solves = sum(v for k, v in calls.items() if k == "solve")
-    products = sum(v for k, v in calls.items() if "csr_matvecs" in k)
-    subprocess.run([sys.executable, "-c", FLOOR, path, str(solves), str(products), *sets[1::2]], check=True)
+    subprocess.run([sys.executable, "-c", FLOOR, path, *sets[1::2]], check=True)
 
 
 # one batch size of --batches: simulate alone on the first chunk's layers, repeated to B; prints a JSON line
@@ -388,15 +386,59 @@ print(json.dumps(dict(B=B, cpu=time.process_time() - t, passes=passes[0], **spen
 """
 
 
-# the arithmetic floor (--split): the run's factor solves and multi-column strain products, back to back
-# (warm in the cache), against the expert's whole run in the same process and minute; CHOLMOD
+# the floor (--split): what this run cannot do without, timed, against the expert's whole run in the same
+# process and minute. The run itself first, one process (run.workers = 1), in this process, with clocks on
+# its factor solves, downdates, products with S and K, segment writes, checkpoints and the dataset's
+# finishing; then the expert's run with clocks on its solves and downdates; then the run's factor solves
+# and products again, back to back (warm in the cache: what they cost at the least). CHOLMOD.
 FLOOR = PRELUDE + r"""
+startup = time.process_time()        # the expert row's start-up: its process's interpreter and imports
+import collections, os, tempfile
 import numpy as np
-path, solves, products = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-cfg = config.load(path, sys.argv[4:])
+from torchcrack.run import rundir, checkpoint
+from torchcrack.model import breaking, operator, stiffness
+from torchcrack.linalg import solvers
+path = sys.argv[1]
+cfg = config.load(path, [*sys.argv[2:], "run.workers=1"])
 members = cfg.members()
 lat = lattice_of(cfg.lattice, members[0]["seed"])
-cols = round(len(members) / len(chunks(cfg)))
+clock = collections.Counter()
+calls = collections.Counter()
+def clocked(owner, name, key):
+    fn = getattr(owner, name)
+    def call(*a, **k):
+        t = time.process_time()
+        try:
+            return fn(*a, **k)
+        finally:
+            clock[key] += time.process_time() - t
+            calls[key] += 1
+    setattr(owner, name, call)
+    return fn
+kept = [(solvers.Cholmod, "solve", clocked(solvers.Cholmod, "solve", "solves")),
+        (solvers.Cholmod, "downdate", clocked(solvers.Cholmod, "downdate", "downdates")),
+        (checkpoint, "save", clocked(checkpoint, "save", "checkpoints")),
+        (rundir, "_record", clocked(rundir, "_record", "segment writes")),
+        (rundir, "_finish", clocked(rundir, "_finish", "finishing")),
+        (breaking, "strongest", clocked(breaking, "strongest", "passes"))]     # once a pass
+# each product's matrix and column count, to make them again back to back
+shapes, mats, spmm = collections.Counter(), {}, operator.spmm
+def counted(A, X):
+    mats[id(A)] = A
+    shapes[(id(A), X.shape[1])] += 1
+    t = time.process_time()
+    try:
+        return spmm(A, X)
+    finally:
+        clock["products"] += time.process_time() - t
+operator.spmm = stiffness.spmm = counted
+with tempfile.TemporaryDirectory() as tmp:
+    t = time.process_time()
+    rundir.run(cfg, os.path.join(tmp, "run"))
+    ours = time.process_time() - t
+operator.spmm = stiffness.spmm = spmm
+for owner, name, fn in kept:
+    setattr(owner, name, fn)
 # the expert's own factor solves and downdates, timed inside its run
 spent = {"solve_A": 0.0, "update_inplace": 0.0}
 make = expert._factor
@@ -414,32 +456,78 @@ expert._factor = timed
 t = time.process_time()
 own_solves = run_expert(cfg, members)
 whole = time.process_time() - t
+bar = whole + startup                # the expert row's CPU: its run and its process's start-up
 expert._factor = make
 md = expert.model(np.asarray(lat.points), np.asarray(lat.triangles), np.asarray(lat.tri_area),
                   np.asarray(lat.site_area))
-F = expert._factor(md.stiffness(1.0), "cholmod")
-b = np.random.default_rng(0).standard_normal(md.S.shape[1])
-X = np.random.default_rng(1).standard_normal((md.S.shape[1], cols))
+# the run's solves and products again, back to back: one factor of the unbroken K, the recorded matrices
+op = operator.build(lat, torch.float64)
+Fk = solvers.Cholmod(stiffness.assemble(op, float(members[0]["mu"])))
+b = np.random.default_rng(0).standard_normal(op.n_unknowns)
 t = time.process_time()
-for _ in range(solves):
-    F.solve_A(b)
-ts = time.process_time() - t
+for _ in range(calls["solves"]):
+    Fk.solve(b)
+warm_solves = time.process_time() - t
+# the same solves taken in turn from B factors (copies: a batch's B layers each own one), nothing between
+B = max(len(c.members) for c in chunks(cfg))
+ring = [Fk.copy() for _ in range(B)]
 t = time.process_time()
-for _ in range(products):
-    md.S @ X
-tp = time.process_time() - t
-print(f"\nThe arithmetic floor: the run's {solves:,} factor solves and {products:,} strain products of {cols} "
-      f"columns, back to back, {ts:.1f} + {tp:.1f} s of CPU = {(ts + tp) / whole:.2f}x the expert's whole run "
-      f"({whole:.1f} s, the same process)")
+for i in range(calls["solves"]):
+    ring[i % B].solve(b)
+ring_solves = time.process_time() - t
+del ring
+rng = np.random.default_rng(1)
+# by shape, whatever the chunk's lattice: S is (3M, 2N), K (2N, 2N), S^T (2N, 3M), and 3M > 2N
+kind = lambda A: "S" if A.shape[0] > A.shape[1] else "K" if A.shape[0] == A.shape[1] else "S^T"
+warm = collections.Counter()       # by matrix: S (the trials' strains), K (the guess tests), S^T (loads)
+made = collections.Counter()
+for (key, k), n in shapes.items():
+    X = torch.from_numpy(rng.standard_normal((mats[key].shape[1], k)))
+    t = time.process_time()
+    for _ in range(n):
+        spmm(mats[key], X)
+    warm[kind(mats[key])] += time.process_time() - t
+    made[kind(mats[key])] += n
+warm_products = sum(warm.values())
 t = time.process_time()
 for _ in range(own_solves):
     md.S @ b
 tq = time.process_time() - t
+writes = clock["segment writes"] - clock["checkpoints"]
+floor = {f"its {calls['solves']:,} factor solves, back to back (warm in the cache)": warm_solves,
+         f"its {made['S']:,} products with S (the trials' strains), back to back": warm["S"],
+         f"its {made['K'] + made['S^T']:,} products with K (the guess tests) and S^T (loads), back to back":
+             warm["K"] + warm["S^T"],
+         f"its {calls['downdates']:,} downdates (in the run)": clock["downdates"],
+         "segment writes: rows, snapshots, removals, dataset samples (in the run)": writes,
+         f"its {calls['checkpoints']:,} checkpoints (in the run)": clock["checkpoints"],
+         "the dataset's finishing (in the run)": clock["finishing"]}
+total = sum(floor.values())
+print(f"\nThe floor: what this run does that a faster pass cannot shrink, against the expert row's CPU in this "
+      f"process ({bar:.1f} s: its run {whole:.1f} s and its start-up {startup:.1f} s)")
+print("| part | CPU s | x the expert |")
+print("|---|---|---|")
+for name, v in floor.items():
+    print(f"| {name} | {v:.1f} | {v / bar:.2f} |")
+print(f"| **the floor** | **{total:.1f}** | **{total / bar:.2f}** |")
+# the solves as a lockstep batch pays for them: the run's B factors taken in turn each pass, cold in the cache
+cold = total - warm_solves - warm_products + clock["solves"] + clock["products"]
+print(f"| the floor with the solves and products at their cost in the run ({1e6 * clock['solves'] / calls['solves']:.0f} "
+      f"µs a solve, against {1e6 * warm_solves / calls['solves']:.0f} back to back) | {cold:.1f} | {cold / bar:.2f} |")
+print(f"| the floor with the solves taken in turn from {B} factors, back to back ({1e6 * ring_solves / calls['solves']:.0f} "
+      f"µs a solve) | {total - warm_solves + ring_solves:.1f} | {(total - warm_solves + ring_solves) / bar:.2f} |")
+print(f"| the run (one process, in this one, its start-up not counted; in it the solves took {clock['solves']:.1f} s "
+      f"and the products {clock['products']:.1f} s) | {ours:.1f} | {ours / bar:.2f} |")
 a, d = spent["solve_A"], spent["update_inplace"]
-print(f"Inside the expert's run: its {own_solves:,} factor solves {a:.1f} s ({a / whole:.2f}x its run), its "
-      f"downdates {d:.1f} s ({d / whole:.2f}x); as many one-column strain products, warm, {tq:.1f} s "
-      f"({tq / whole:.2f}x); the rest (its numpy arithmetic, step control and downdate matrices) "
-      f"{1 - (a + d + tq) / whole:.2f}x")
+rest = whole - a - d - tq
+left = 0.6 * bar - total
+print(f"\n0.6x the expert leaves {left:.1f} s ({0.6 - total / bar:.2f}x) above the floor for the rest: "
+      f"the trial's arithmetic, the step control, the series rows and the calm chain, on which the run spends "
+      f"{ours - total:.1f} s ({(ours - total) / bar:.2f}x): over its {calls['passes']:,} passes, {1e3 * left / calls['passes']:.2f} "
+      f"ms a pass left, against {1e3 * (ours - total) / calls['passes']:.2f} ms spent.")
+print(f"Inside the expert's run: its {own_solves:,} factor solves {a:.1f} s ({a / bar:.2f}x), its downdates "
+      f"{d:.1f} s ({d / bar:.2f}x); as many one-column strain products, warm, {tq:.1f} s ({tq / bar:.2f}x); "
+      f"its numpy arithmetic, step control and downdate matrices {rest:.1f} s ({rest / bar:.2f}x)")
 """
 
 
