@@ -23,8 +23,9 @@ faster pass can shrink (its factor solves and products with S and K, made again 
 the cache; its downdates, segment writes, checkpoints and the dataset's finishing, as they cost in the
 run), against the expert row's CPU (its run, timed in the same process and minute, and its process's
 start-up); the same floor with the solves and products at their cost in the run (a lockstep batch
-takes its B factors in turn each pass, cold in the cache); and the expert's own split: its factor
-solves and downdates, timed inside its run, and as many of its strain products, warm. CPU counts
+takes its B factors in turn each pass, the pass's other traffic between), and with the solves taken in
+turn from B factors back to back (nothing between); and the expert's own split: its factor solves and
+downdates, timed inside its run, and as many of its strain products, warm. CPU counts
 every process of a run: this script makes itself the subreaper of its descendants, so a pool's fork
 server (which the run leaves behind as it ends) and its workers are counted too.
 torchcrack also writes its snapshots, images and dataset; the expert script only simulates. The
@@ -510,7 +511,7 @@ print("|---|---|---|")
 for name, v in floor.items():
     print(f"| {name} | {v:.1f} | {v / bar:.2f} |")
 print(f"| **the floor** | **{total:.1f}** | **{total / bar:.2f}** |")
-# the solves as a lockstep batch pays for them: the run's B factors taken in turn each pass, cold in the cache
+# the solves and products as the run paid for them: its B factors taken in turn, the pass's traffic between
 cold = total - warm_solves - warm_products + clock["solves"] + clock["products"]
 print(f"| the floor with the solves and products at their cost in the run ({1e6 * clock['solves'] / calls['solves']:.0f} "
       f"µs a solve, against {1e6 * warm_solves / calls['solves']:.0f} back to back) | {cold:.1f} | {cold / bar:.2f} |")
