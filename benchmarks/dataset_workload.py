@@ -52,7 +52,7 @@ import time
 
 # what the inline scripts below share: the design's chunks and the expert script over members
 PRELUDE = r"""
-import sys, time, torch
+import collections, sys, time, torch
 torch.set_num_threads(1)
 from torchcrack.run import config
 from torchcrack.run.chunk import lattice_of, plan, auto_batch
@@ -70,6 +70,21 @@ def run_expert(cfg, members):
     return sum(expert.simulate(lattice_of(cfg.lattice, m["seed"]), m["mu"], m["tau"], m["Cs"], cfg.run.C_end,
                                dt_max=cfg.run.dt_max, dt_min=cfg.run.dt_min, dt_growth=cfg.run.dt_growth).solves
                for m in members)
+
+
+def clocked(owner, name, cpu, calls, key, items=lambda args: 1):
+    # owner.name (a function, or a method: args then start with self) replaced by one that adds each
+    # call's CPU to cpu[key] and items(args) to calls[key]; returns the original, to put back
+    fn = getattr(owner, name)
+    def call(*a, **k):
+        t = time.process_time()
+        try:
+            return fn(*a, **k)
+        finally:
+            cpu[key] += time.process_time() - t
+            calls[key] += items(a)
+    setattr(owner, name, call)
+    return fn
 """
 
 # the expert's rows: members k, k + K, ... of the design (argv: CONFIG k K KEY=VALUE ...)
@@ -361,21 +376,12 @@ ms = list(itertools.islice(itertools.cycle(first.members), B))
 settings = cfg.run.settings()
 layers = Layers.of([m["mu"] for m in ms], [m["tau"] for m in ms], [m["Cs"] for m in ms], dtype=settings.torch_dtype)
 op = _operator(cfg, first.seed)
-spent = dict(solve_s=0.0, break_s=0.0, solves=0, breaks=0)
-def clocked(fn, key, count, how_many):
-    # fn's CPU into spent[key]; how_many(args) of its calls' items (solves: 1, breaks: len(layers)) into spent[count]
-    def call(self, *a):
-        t = time.process_time()
-        out = fn(self, *a)
-        spent[key] += time.process_time() - t
-        spent[count] += how_many(a)
-        return out
-    return call
+cpu, calls = collections.Counter(), collections.Counter()
 for cls in (precond._Factors, precond.Woodbury):
     if "_solve" in cls.__dict__:
-        cls._solve = clocked(cls.__dict__["_solve"], "solve_s", "solves", lambda a: 1)
+        clocked(cls, "_solve", cpu, calls, "solve")
 for cls in (precond.Downdated, precond.Woodbury):
-    cls.broke = clocked(cls.__dict__["broke"], "break_s", "breaks", lambda a: len(a[0]))
+    clocked(cls, "broke", cpu, calls, "break", lambda a: len(a[1]))     # a: (self, layers, ...)
 passes = [0]
 # every B runs ahead as the smallest would (ahead.MAX_WIDTH stops a wide batch): the same steps in the loop
 width = max(op.n_triangles, op.n_unknowns)
@@ -383,7 +389,8 @@ tuning = Tuning(ahead_max_width=max(Tuning().ahead_max_width, int(sys.argv[3]) *
 t = time.process_time()
 simulate(op, layers, settings, recorder=MemoryRecorder(), tuning=tuning,
          progress=lambda st: passes.__setitem__(0, passes[0] + 1))
-print(json.dumps(dict(B=B, cpu=time.process_time() - t, passes=passes[0], **spent)))
+print(json.dumps(dict(B=B, cpu=time.process_time() - t, passes=passes[0], solve_s=cpu["solve"],
+                      solves=calls["solve"], break_s=cpu["break"], breaks=calls["break"])))
 """
 
 
@@ -394,7 +401,7 @@ print(json.dumps(dict(B=B, cpu=time.process_time() - t, passes=passes[0], **spen
 # and products again, back to back (warm in the cache: what they cost at the least). CHOLMOD.
 FLOOR = PRELUDE + r"""
 startup = time.process_time()        # the expert row's start-up: its process's interpreter and imports
-import collections, os, tempfile
+import os, tempfile
 import numpy as np
 from torchcrack.run import rundir, checkpoint
 from torchcrack.model import breaking, operator, stiffness
@@ -403,25 +410,11 @@ path = sys.argv[1]
 cfg = config.load(path, [*sys.argv[2:], "run.workers=1"])
 members = cfg.members()
 lat = lattice_of(cfg.lattice, members[0]["seed"])
-clock = collections.Counter()
-calls = collections.Counter()
-def clocked(owner, name, key):
-    fn = getattr(owner, name)
-    def call(*a, **k):
-        t = time.process_time()
-        try:
-            return fn(*a, **k)
-        finally:
-            clock[key] += time.process_time() - t
-            calls[key] += 1
-    setattr(owner, name, call)
-    return fn
-kept = [(solvers.Cholmod, "solve", clocked(solvers.Cholmod, "solve", "solves")),
-        (solvers.Cholmod, "downdate", clocked(solvers.Cholmod, "downdate", "downdates")),
-        (checkpoint, "save", clocked(checkpoint, "save", "checkpoints")),
-        (rundir, "_record", clocked(rundir, "_record", "segment writes")),
-        (rundir, "_finish", clocked(rundir, "_finish", "finishing")),
-        (breaking, "strongest", clocked(breaking, "strongest", "passes"))]     # once a pass
+cpu, calls = collections.Counter(), collections.Counter()
+kept = [(owner, name, clocked(owner, name, cpu, calls, key)) for owner, name, key in (
+    (solvers.Cholmod, "solve", "solves"), (solvers.Cholmod, "downdate", "downdates"),
+    (checkpoint, "save", "checkpoints"), (rundir, "_record", "segment writes"), (rundir, "_finish", "finishing"),
+    (breaking, "strongest", "passes"))]     # breaking.strongest: once a pass
 # each product's matrix and column count, to make them again back to back
 shapes, mats, spmm = collections.Counter(), {}, operator.spmm
 def counted(A, X):
@@ -431,7 +424,7 @@ def counted(A, X):
     try:
         return spmm(A, X)
     finally:
-        clock["products"] += time.process_time() - t
+        cpu["products"] += time.process_time() - t
 operator.spmm = stiffness.spmm = counted
 with tempfile.TemporaryDirectory() as tmp:
     t = time.process_time()
@@ -494,15 +487,15 @@ t = time.process_time()
 for _ in range(own_solves):
     md.S @ b
 tq = time.process_time() - t
-writes = clock["segment writes"] - clock["checkpoints"]
+writes = cpu["segment writes"] - cpu["checkpoints"]
 floor = {f"its {calls['solves']:,} factor solves, back to back (warm in the cache)": warm_solves,
          f"its {made['S']:,} products with S (the trials' strains), back to back": warm["S"],
          f"its {made['K'] + made['S^T']:,} products with K (the guess tests) and S^T (loads), back to back":
              warm["K"] + warm["S^T"],
-         f"its {calls['downdates']:,} downdates (in the run)": clock["downdates"],
+         f"its {calls['downdates']:,} downdates (in the run)": cpu["downdates"],
          "segment writes: rows, snapshots, removals, dataset samples (in the run)": writes,
-         f"its {calls['checkpoints']:,} checkpoints (in the run)": clock["checkpoints"],
-         "the dataset's finishing (in the run)": clock["finishing"]}
+         f"its {calls['checkpoints']:,} checkpoints (in the run)": cpu["checkpoints"],
+         "the dataset's finishing (in the run)": cpu["finishing"]}
 total = sum(floor.values())
 print(f"\nThe floor: what this run does that a faster pass cannot shrink, against the expert row's CPU in this "
       f"process ({bar:.1f} s: its run {whole:.1f} s and its start-up {startup:.1f} s)")
@@ -512,13 +505,13 @@ for name, v in floor.items():
     print(f"| {name} | {v:.1f} | {v / bar:.2f} |")
 print(f"| **the floor** | **{total:.1f}** | **{total / bar:.2f}** |")
 # the solves and products as the run paid for them: its B factors taken in turn, the pass's traffic between
-cold = total - warm_solves - warm_products + clock["solves"] + clock["products"]
-print(f"| the floor with the solves and products at their cost in the run ({1e6 * clock['solves'] / calls['solves']:.0f} "
+cold = total - warm_solves - warm_products + cpu["solves"] + cpu["products"]
+print(f"| the floor with the solves and products at their cost in the run ({1e6 * cpu['solves'] / calls['solves']:.0f} "
       f"µs a solve, against {1e6 * warm_solves / calls['solves']:.0f} back to back) | {cold:.1f} | {cold / bar:.2f} |")
 print(f"| the floor with the solves taken in turn from {B} factors, back to back ({1e6 * ring_solves / calls['solves']:.0f} "
       f"µs a solve) | {total - warm_solves + ring_solves:.1f} | {(total - warm_solves + ring_solves) / bar:.2f} |")
-print(f"| the run (one process, in this one, its start-up not counted; in it the solves took {clock['solves']:.1f} s "
-      f"and the products {clock['products']:.1f} s) | {ours:.1f} | {ours / bar:.2f} |")
+print(f"| the run (one process, in this one, its start-up not counted; in it the solves took {cpu['solves']:.1f} s "
+      f"and the products {cpu['products']:.1f} s) | {ours:.1f} | {ours / bar:.2f} |")
 a, d = spent["solve_A"], spent["update_inplace"]
 rest = whole - a - d - tq
 left = 0.6 * bar - total

@@ -6,9 +6,10 @@
 The first chunk's layers of CONFIG, repeated to B, run by ``simulate`` to C_end; every call of
 ``_Relaxation.solve`` (the right-hand side, the guess test and the factor's column solves) is made
 twice on the same operands, once with its blocks (``_Relaxation.block``) copied to row-major
-(``operator.columns``, what the loop did before) and once as column-major views of the sites
-(``operator.site_columns``, what it does now), the order alternating from call to call so that
-neither always finds the other's data in the cache; the loop goes on with the column-major result. Prints the mean wall time of a call each way.
+(``operator.columns``, what CG takes) and once as column-major views of the sites
+(``operator.site_columns``, what a direct solve takes), the order alternating from call to call so
+that neither always finds the other's data in the cache; the loop goes on with the column-major
+result. Prints the mean wall time of a call each way.
 Results: docs/performance.md, "The trial's mask tests and slip copies".
 """
 import itertools
